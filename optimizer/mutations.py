@@ -1,0 +1,377 @@
+"""Mutation operators and neighbourhoods of an FSM.
+
+An operator is a function `(fsm, rng, context) -> Variant | None`: it returns the mutated FSM with
+the map from the old states to the new ones (estimators need it when states are added, removed or
+renumbered), or None when it does not apply. Every FSM an operator returns is a valid design:
+at most `context.max_states` states, 1..4 transitions per state (when there are several states),
+every state reachable from the initial state, parameters inside the irace domain.
+
+Operators: `vary_params` (the thesis: perturb the two most active transitions), `remove_state`,
+and the operator set of iterative improvement for AutoMoDe (Kuckling, Stutzle and Birattari 2020).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, replace
+
+import numpy as np
+import numpy.typing as npt
+
+from sim.errors import PfsmError
+from sim.fsm import (
+    FSM,
+    IRACE_MAX_STATES,
+    IRACE_XI_RANGE,
+    MAX_TRANSITIONS,
+    Behaviour,
+    Condition,
+    State,
+    Transition,
+    Variant,
+    emit_fsm,
+    remove_state,
+)
+from sim.trace import TraceSet
+
+_NEIGHBOUR_CONDITIONS = (Condition.NEIGHBOURS_COUNT, Condition.INVERTED_NEIGHBOURS_COUNT)
+
+
+@dataclass(frozen=True)
+class MutationContext:
+    """What operators may look at besides the FSM: the design limits and the transitions' activity."""
+
+    max_states: int = IRACE_MAX_STATES
+    activity: npt.NDArray[np.int64] | None = None  # [state, j]: how often transition j fired in the traces
+    sigma: float = 0.2  # std of the perturbation of a probability in `vary_params`
+
+
+Operator = Callable[[FSM, np.random.Generator, MutationContext], "Variant | None"]
+
+
+# ---------------------------------------------------------------------------------------------
+# Helpers
+
+
+def reachable(fsm: FSM) -> set[int]:
+    """States reachable from the initial state through transitions."""
+    seen, stack = {0}, [0]
+    while stack:
+        for tr in fsm.states[stack.pop()].transitions:
+            if tr.target not in seen:
+                seen.add(tr.target)
+                stack.append(tr.target)
+    return seen
+
+
+def is_valid_design(fsm: FSM, max_states: int = IRACE_MAX_STATES) -> bool:
+    """Inside the search space: state and transition counts, reachability (the domains are the parser's)."""
+    n = fsm.n_states
+    if not 1 <= n <= max_states:
+        return False
+    if n > 1 and any(not 1 <= len(s.transitions) <= MAX_TRANSITIONS for s in fsm.states):
+        return False
+    return len(reachable(fsm)) == n
+
+
+def transition_activity(traces: TraceSet) -> npt.NDArray[np.int64]:
+    """`A[state, j]`: how many times transition j of `state` fired over all runs and robots."""
+    n_states = int(traces.state.max()) + 1
+    fired = traces.fired >= 0
+    counts = np.zeros((n_states, MAX_TRANSITIONS), dtype=np.int64)
+    np.add.at(counts, (traces.state[fired].astype(np.int64), traces.fired[fired].astype(np.int64)), 1)
+    return counts
+
+
+def _round(x: float) -> float:
+    return float(np.round(x, 2))  # irace writes reals with 2 decimals
+
+
+def _random_param(behaviour: Behaviour, rng: np.random.Generator) -> float | None:
+    if behaviour is Behaviour.EXPLORATION:
+        return int(rng.integers(1, 101))
+    if behaviour in (Behaviour.ATTRACTION, Behaviour.REPULSION):
+        return _round(rng.uniform(1, 5))
+    return None
+
+
+def _random_condition(target: int, rng: np.random.Generator, condition: Condition | None = None) -> Transition:
+    """A transition to `target` with random parameters (and a random condition type unless given)."""
+    if condition is None:
+        condition = Condition(int(rng.integers(len(Condition))))
+    if condition in _NEIGHBOUR_CONDITIONS:
+        lo, hi = IRACE_XI_RANGE
+        return Transition(target, condition, float(rng.integers(int(lo), int(hi) + 1)), _round(rng.uniform(0, 20)))
+    return Transition(target, condition, _round(rng.uniform(0, 1)))
+
+
+def _set_state(fsm: FSM, i: int, state: State) -> FSM:
+    return replace(fsm, states=fsm.states[:i] + (state,) + fsm.states[i + 1:])
+
+
+def _set_transition(fsm: FSM, i: int, j: int, tr: Transition | None) -> FSM:
+    """Replace transition j of state i (None: delete it)."""
+    trs = list(fsm.states[i].transitions)
+    if tr is None:
+        del trs[j]
+    else:
+        trs[j] = tr
+    return _set_state(fsm, i, replace(fsm.states[i], transitions=tuple(trs)))
+
+
+def _transitions(fsm: FSM) -> list[tuple[int, int]]:
+    return [(i, j) for i, s in enumerate(fsm.states) for j in range(len(s.transitions))]
+
+
+def _pick(rng: np.random.Generator, items: list):
+    return items[int(rng.integers(len(items)))]
+
+
+def _same_states(fsm: FSM, new: FSM, label: str, ctx: MutationContext) -> Variant | None:
+    if new == fsm or not is_valid_design(new, ctx.max_states):
+        return None
+    return Variant(new, tuple(range(fsm.n_states)), label)
+
+
+def _perturb(tr: Transition, rng: np.random.Generator, sigma: float) -> Transition:
+    """A new value near the old one, clipped to the irace domain (never the same value)."""
+    for _ in range(20):
+        if tr.condition in _NEIGHBOUR_CONDITIONS:
+            lo, hi = IRACE_XI_RANGE
+            if rng.random() < 0.5:
+                new = replace(tr, p=float(np.clip(int(tr.p) + rng.choice([-2, -1, 1, 2]), lo, hi)))
+            else:
+                new = replace(tr, w=_round(np.clip(tr.w + rng.normal(0, 20 * sigma), 0, 20)))
+        else:
+            new = replace(tr, p=_round(np.clip(tr.p + rng.normal(0, sigma), 0, 1)))
+        if new != tr:
+            return new
+    return tr
+
+
+# ---------------------------------------------------------------------------------------------
+# Operators
+
+
+def vary_params(fsm: FSM, rng: np.random.Generator, ctx: MutationContext) -> Variant | None:
+    """The thesis's variation: perturb the parameters of the two most active transitions.
+
+    Activity comes from the traces (`ctx.activity`); ties and missing activity are broken at
+    random, so without traces two random transitions are perturbed.
+    """
+    pairs = _transitions(fsm)
+    if not pairs:
+        return None
+    noise = rng.random(len(pairs))  # random tie-break
+    act = ctx.activity
+    score = [(act[i, j] if act is not None and i < act.shape[0] else 0, noise[k]) for k, (i, j) in enumerate(pairs)]
+    order = sorted(range(len(pairs)), key=lambda k: score[k], reverse=True)
+    new = fsm
+    for k in order[:2]:
+        i, j = pairs[k]
+        new = _set_transition(new, i, j, _perturb(new.states[i].transitions[j], rng, ctx.sigma))
+    return _same_states(fsm, new, "vary the two most active transitions", ctx)
+
+
+def remove_a_state(fsm: FSM, rng: np.random.Generator, ctx: MutationContext) -> Variant | None:
+    """Remove a random state whose removal leaves a valid design (reachability, >= 1 transition each)."""
+    for k in rng.permutation(fsm.n_states) if fsm.n_states > 1 else []:
+        variant = remove_state(fsm, int(k))
+        if is_valid_design(variant.fsm, ctx.max_states):
+            return variant
+    return None
+
+
+def add_state(fsm: FSM, rng: np.random.Generator, ctx: MutationContext) -> Variant | None:
+    """Add a random state, entered from a random existing state (which has room for a transition)."""
+    n = fsm.n_states
+    sources = [i for i, s in enumerate(fsm.states) if len(s.transitions) < MAX_TRANSITIONS]
+    if n >= ctx.max_states or not sources:
+        return None
+    behaviour = Behaviour(int(rng.integers(len(Behaviour))))
+    out = (_random_condition(int(rng.integers(n)), rng),)
+    new = replace(fsm, states=fsm.states + (State(behaviour, _random_param(behaviour, rng), out),))
+    source = _pick(rng, sources)
+    new = _set_state(new, source, replace(new.states[source],
+                                          transitions=new.states[source].transitions + (_random_condition(n, rng),)))
+    return _same_states(fsm, new, f"add state {n} ({behaviour.name.lower()}) entered from state {source}", ctx)
+
+
+def change_behaviour(fsm: FSM, rng: np.random.Generator, ctx: MutationContext) -> Variant | None:
+    """Give a random state another behaviour (with a random parameter when it has one)."""
+    i = int(rng.integers(fsm.n_states))
+    old = fsm.states[i].behaviour
+    behaviour = Behaviour(_pick(rng, [b for b in Behaviour if b is not old]))
+    state = replace(fsm.states[i], behaviour=behaviour, param=_random_param(behaviour, rng))
+    return _same_states(fsm, _set_state(fsm, i, state), f"state {i}: behaviour {behaviour.name.lower()}", ctx)
+
+
+def change_behaviour_param(fsm: FSM, rng: np.random.Generator, ctx: MutationContext) -> Variant | None:
+    """Draw a new parameter for a random state that has one (exploration, attraction, repulsion)."""
+    choices = [i for i, s in enumerate(fsm.states) if s.param is not None]
+    if not choices:
+        return None
+    i = _pick(rng, choices)
+    state = fsm.states[i]
+    for _ in range(20):
+        param = _random_param(state.behaviour, rng)
+        if param != state.param:
+            break
+    return _same_states(fsm, _set_state(fsm, i, replace(state, param=param)), f"state {i}: parameter {param}", ctx)
+
+
+def add_transition(fsm: FSM, rng: np.random.Generator, ctx: MutationContext) -> Variant | None:
+    """Add a random transition to a state that has fewer than 4."""
+    sources = [i for i, s in enumerate(fsm.states) if len(s.transitions) < MAX_TRANSITIONS]
+    if fsm.n_states < 2 or not sources:
+        return None
+    i = _pick(rng, sources)
+    target = _pick(rng, [t for t in range(fsm.n_states) if t != i])
+    state = fsm.states[i]
+    new = _set_state(fsm, i, replace(state, transitions=state.transitions + (_random_condition(target, rng),)))
+    return _same_states(fsm, new, f"add transition {i} -> {target}", ctx)
+
+
+def remove_transition(fsm: FSM, rng: np.random.Generator, ctx: MutationContext) -> Variant | None:
+    """Remove a random transition whose removal keeps every state reachable and with a transition."""
+    for k in rng.permutation(len(_transitions(fsm))):
+        i, j = _transitions(fsm)[k]
+        variant = _same_states(fsm, _set_transition(fsm, i, j, None), f"remove transition {j} of state {i}", ctx)
+        if variant is not None:
+            return variant
+    return None
+
+
+def change_transition_end(fsm: FSM, rng: np.random.Generator, ctx: MutationContext) -> Variant | None:
+    """Move a random transition's source or target to another state (keeping the design valid)."""
+    pairs = _transitions(fsm)
+    if fsm.n_states < 3 or not pairs:
+        return None
+    for k in rng.permutation(len(pairs)):
+        i, j = pairs[k]
+        tr = fsm.states[i].transitions[j]
+        if rng.random() < 0.5:  # new target
+            new = _set_transition(fsm, i, j, replace(tr, target=_pick(rng, [t for t in range(fsm.n_states)
+                                                                             if t not in (i, tr.target)])))
+            label = f"transition {j} of state {i}: target {new.states[i].transitions[j].target}"
+        else:  # new source
+            sources = [s for s in range(fsm.n_states) if s not in (i, tr.target)
+                       and len(fsm.states[s].transitions) < MAX_TRANSITIONS]
+            if not sources:
+                continue
+            s = _pick(rng, sources)
+            new = _set_transition(fsm, i, j, None)
+            new = _set_state(new, s, replace(new.states[s], transitions=new.states[s].transitions + (tr,)))
+            label = f"transition {j} of state {i}: source {s}"
+        variant = _same_states(fsm, new, label, ctx)
+        if variant is not None:
+            return variant
+    return None
+
+
+def change_condition(fsm: FSM, rng: np.random.Generator, ctx: MutationContext) -> Variant | None:
+    """Give a random transition another condition type (with random parameters)."""
+    pairs = _transitions(fsm)
+    if not pairs:
+        return None
+    i, j = _pick(rng, pairs)
+    old = fsm.states[i].transitions[j]
+    for _ in range(20):
+        tr = _random_condition(old.target, rng)
+        if tr.condition != old.condition:
+            break
+    return _same_states(fsm, _set_transition(fsm, i, j, tr),
+                        f"transition {j} of state {i}: condition {tr.condition.name.lower()}", ctx)
+
+
+def change_condition_param(fsm: FSM, rng: np.random.Generator, ctx: MutationContext) -> Variant | None:
+    """Draw new parameters for a random transition's condition (same type)."""
+    pairs = _transitions(fsm)
+    if not pairs:
+        return None
+    i, j = _pick(rng, pairs)
+    old = fsm.states[i].transitions[j]
+    for _ in range(20):
+        tr = _random_condition(old.target, rng, old.condition)
+        if tr != old:
+            break
+    return _same_states(fsm, _set_transition(fsm, i, j, tr), f"transition {j} of state {i}: new parameters", ctx)
+
+
+def change_initial_state(fsm: FSM, rng: np.random.Generator, ctx: MutationContext) -> Variant | None:
+    """Make another state the initial one: swap it with state 0 (AutoMoDe starts in state 0)."""
+    if fsm.n_states < 2:
+        return None
+    for k in rng.permutation(np.arange(1, fsm.n_states)):
+        k = int(k)
+        perm = list(range(fsm.n_states))
+        perm[0], perm[k] = k, 0  # new index of each old state
+        states = [None] * fsm.n_states
+        for old, state in enumerate(fsm.states):
+            states[perm[old]] = replace(state, transitions=tuple(replace(tr, target=perm[tr.target])
+                                                                 for tr in state.transitions))
+        new = FSM(tuple(states))
+        if is_valid_design(new, ctx.max_states):
+            return Variant(new, tuple(perm), f"initial state {k}")
+    return None
+
+
+OPERATORS: dict[str, Operator] = {
+    "vary_params": vary_params,
+    "remove_state": remove_a_state,
+    "add_state": add_state,
+    "change_behaviour": change_behaviour,
+    "change_behaviour_param": change_behaviour_param,
+    "add_transition": add_transition,
+    "remove_transition": remove_transition,
+    "change_transition_end": change_transition_end,
+    "change_condition": change_condition,
+    "change_condition_param": change_condition_param,
+    "change_initial_state": change_initial_state,
+}
+
+#: Named operator mixes (operator -> weight).
+MIXES: dict[str, dict[str, float]] = {
+    "thesis-params": {"vary_params": 1.0},
+    "thesis-removal": {"remove_state": 1.0},
+    "kuckling": {name: 1.0 for name in OPERATORS if name != "vary_params"},
+    "all": {name: 1.0 for name in OPERATORS},
+}
+
+
+def neighbourhood(
+    fsm: FSM, rng: np.random.Generator, size: int = 30, *,
+    mix: Mapping[str, float] | str = "all", context: MutationContext | None = None, max_tries: int | None = None,
+) -> list[Variant]:
+    """Draw up to `size` distinct neighbours (distinct canonical strings, none equal to `fsm`).
+
+    Each draw picks an operator with probability proportional to its weight in `mix`. Fewer
+    than `size` neighbours come back only when `max_tries` draws (default 50 x size) found no more.
+    """
+    ctx = context or MutationContext()
+    weights = MIXES[mix] if isinstance(mix, str) and mix in MIXES else mix
+    if isinstance(weights, str):
+        raise PfsmError(f"unknown operator mix {weights!r}; known: {', '.join(MIXES)}")
+    unknown = [name for name in weights if name not in OPERATORS]
+    if unknown:
+        raise PfsmError(f"unknown mutation operator(s) {unknown}; known: {', '.join(OPERATORS)}")
+    names = [name for name, w in weights.items() if w > 0]
+    if not names:
+        raise PfsmError("the operator mix has no operator with a positive weight")
+    p = np.array([weights[name] for name in names], dtype=float)
+    p /= p.sum()
+    base = replace(fsm, id=None)
+    seen = {emit_fsm(base)}
+    out: list[Variant] = []
+    for _ in range(max_tries or 50 * size):
+        if len(out) == size:
+            break
+        name = names[int(rng.choice(len(names), p=p))]
+        variant = OPERATORS[name](base, rng, ctx)
+        if variant is None:
+            continue
+        text = emit_fsm(variant.fsm)
+        if text not in seen:
+            seen.add(text)
+            out.append(replace(variant, label=f"{name}: {variant.label}"))
+    return out

@@ -1,0 +1,138 @@
+"""Mutation operators: valid designs or None, correct state maps, distinct neighbourhoods."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from strategies import fsms
+
+from optimizer.mutations import (
+    MIXES,
+    OPERATORS,
+    MutationContext,
+    is_valid_design,
+    neighbourhood,
+    reachable,
+    transition_activity,
+    vary_params,
+)
+from sim.errors import PfsmError
+from sim.fsm import FSM, MAX_TRANSITIONS, emit_fsm, parse_fsm
+from sim.trace import TraceSet
+
+DATA = Path(__file__).parent / "data"
+ELITES = [parse_fsm(line) for line in (DATA / "chocolate_foraging_elites.txt").read_text().splitlines()]
+
+designs = fsms().filter(is_valid_design)
+
+
+def _check_variant(fsm: FSM, variant, max_states: int = 4) -> None:
+    new = variant.fsm
+    assert new != fsm
+    assert is_valid_design(new, max_states)
+    assert parse_fsm(emit_fsm(new), strict=True) == new  # inside the irace domain
+    assert len(variant.state_map) == fsm.n_states
+    mapped = [m for m in variant.state_map if m is not None]
+    assert len(set(mapped)) == len(mapped) and all(0 <= m < new.n_states for m in mapped)
+
+
+@settings(max_examples=150, deadline=None)
+@given(designs, st.sampled_from(sorted(OPERATORS)), st.integers(0, 2**32 - 1))
+def test_every_operator_yields_a_valid_design_or_none(fsm, name, seed):
+    variant = OPERATORS[name](fsm, np.random.default_rng(seed), MutationContext())
+    if variant is not None:
+        _check_variant(fsm, variant)
+
+
+@settings(max_examples=100, deadline=None)
+@given(designs, st.integers(0, 2**32 - 1))
+def test_state_maps_preserve_behaviours(fsm, seed):
+    """Operators that do not change behaviours map each surviving state onto an identical behaviour."""
+    rng = np.random.default_rng(seed)
+    for name in ("remove_state", "change_initial_state", "add_state", "add_transition", "vary_params"):
+        variant = OPERATORS[name](fsm, rng, MutationContext())
+        if variant is None:
+            continue
+        for old, new in enumerate(variant.state_map):
+            if new is not None:
+                assert variant.fsm.states[new].behaviour == fsm.states[old].behaviour
+                assert variant.fsm.states[new].param == fsm.states[old].param
+
+
+def test_removal_reindexes_transitions():
+    fsm = parse_fsm("--nstates 3 --s0 1 --n0 2 --n0x0 0 --c0x0 5 --p0x0 0.1 --n0x1 1 --c0x1 5 --p0x1 0.2 "
+                    "--s1 2 --n1 1 --n1x0 1 --c1x0 5 --p1x0 0.3 --s2 3 --n2 1 --n2x0 0 --c2x0 5 --p2x0 0.4")
+    # remove state 1: state 0 keeps its transition to old 2 (now 1); state 2 (now 1) goes back to 0
+    variant = OPERATORS["remove_state"](fsm, np.random.default_rng(3), MutationContext())
+    assert variant is not None
+    if variant.state_map == (0, None, 1):
+        assert [(t.target, t.p) for t in variant.fsm.states[0].transitions] == [(1, 0.2)]
+        assert [(t.target, t.p) for t in variant.fsm.states[1].transitions] == [(0, 0.4)]
+
+
+def test_change_initial_state_permutes_targets():
+    fsm = parse_fsm("--nstates 2 --s0 1 --n0 1 --n0x0 0 --c0x0 5 --p0x0 0.1 --s1 0 --rwm1 9 --n1 1 --n1x0 0 "
+                    "--c1x0 2 --p1x0 0.7")
+    variant = OPERATORS["change_initial_state"](fsm, np.random.default_rng(0), MutationContext())
+    assert variant.state_map == (1, 0)
+    assert variant.fsm.states[0].behaviour.name == "EXPLORATION"
+    assert variant.fsm.states[0].transitions[0].target == 1 and variant.fsm.states[1].transitions[0].target == 0
+
+
+def test_vary_params_perturbs_the_two_most_active_transitions():
+    fsm = ELITES[1]  # 947: state 0 has 4 transitions, state 2 has 4
+    activity = np.zeros((3, MAX_TRANSITIONS), dtype=np.int64)
+    activity[2, 3] = 50
+    activity[0, 1] = 20
+    variant = vary_params(fsm, np.random.default_rng(1), MutationContext(activity=activity))
+    changed = [(i, j) for i, s in enumerate(fsm.states) for j, tr in enumerate(s.transitions)
+               if variant.fsm.states[i].transitions[j] != tr]
+    assert changed == [(0, 1), (2, 3)]
+    assert variant.state_map == (0, 1, 2)
+
+
+def test_transition_activity_counts_fired_transitions():
+    state = np.array([[[0, 0, 1, 1, 0]]], dtype=np.int8)
+    fired = np.array([[[-1, 1, -1, 0, -1]]], dtype=np.int8)
+    zeros = np.zeros_like(state)
+    traces = TraceSet("x", "m", state, zeros, zeros.astype(bool), fired, zeros.astype(np.uint8),
+                      zeros.astype(np.uint8), np.zeros(1))
+    act = transition_activity(traces)
+    assert act[0, 1] == 1 and act[1, 0] == 1 and act.sum() == 2
+
+
+@pytest.mark.parametrize("mix", sorted(MIXES))
+@pytest.mark.parametrize("fsm", ELITES[1:6], ids=lambda f: f.id)
+def test_neighbourhoods_are_distinct_valid_and_deterministic(fsm, mix):
+    a = neighbourhood(fsm, np.random.default_rng(7), 30, mix=mix)
+    b = neighbourhood(fsm, np.random.default_rng(7), 30, mix=mix)
+    assert [emit_fsm(v.fsm) for v in a] == [emit_fsm(v.fsm) for v in b]
+    texts = {emit_fsm(v.fsm) for v in a}
+    assert len(texts) == len(a) and emit_fsm(fsm, with_id=False) not in texts
+    if mix != "thesis-removal":
+        assert len(a) == 30
+    else:
+        assert 1 <= len(a) <= fsm.n_states
+    for variant in a:
+        _check_variant(fsm, variant)
+        assert variant.label.split(":")[0] in OPERATORS
+
+
+def test_neighbourhood_bad_mix():
+    with pytest.raises(PfsmError, match="unknown operator mix 'nope'"):
+        neighbourhood(ELITES[1], np.random.default_rng(0), mix="nope")
+    with pytest.raises(PfsmError, match="unknown mutation operator"):
+        neighbourhood(ELITES[1], np.random.default_rng(0), mix={"fly": 1.0})
+    with pytest.raises(PfsmError, match="no operator with a positive weight"):
+        neighbourhood(ELITES[1], np.random.default_rng(0), mix={"add_state": 0})
+
+
+def test_reachable():
+    fsm = parse_fsm("--nstates 3 --s0 1 --n0 1 --n0x0 0 --c0x0 5 --p0x0 0.1 --s1 1 --n1 1 --n1x0 0 --c1x0 5 "
+                    "--p1x0 0.1 --s2 1 --n2 1 --n2x0 0 --c2x0 5 --p2x0 0.1")
+    assert reachable(fsm) == {0, 1}
+    assert not is_valid_design(fsm)
