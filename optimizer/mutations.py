@@ -375,3 +375,18 @@ def neighbourhood(
             seen.add(text)
             out.append(replace(variant, label=f"{name}: {variant.label}"))
     return out
+
+
+def random_design(rng: np.random.Generator, max_states: int = IRACE_MAX_STATES) -> FSM:
+    """A random valid design (irace domain): random states, 1..4 random transitions each, all reachable."""
+    while True:
+        n = int(rng.integers(1, max_states + 1))
+        states = []
+        for i in range(n):
+            behaviour = Behaviour(int(rng.integers(len(Behaviour))))
+            k = int(rng.integers(1, MAX_TRANSITIONS + 1)) if n > 1 else 0
+            trs = tuple(_random_condition(_pick(rng, [t for t in range(n) if t != i]), rng) for _ in range(k))
+            states.append(State(behaviour, _random_param(behaviour, rng), trs))
+        fsm = FSM(tuple(states))
+        if is_valid_design(fsm, max_states):
+            return fsm

@@ -136,3 +136,12 @@ def test_reachable():
                     "--p1x0 0.1 --s2 1 --n2 1 --n2x0 0 --c2x0 5 --p2x0 0.1")
     assert reachable(fsm) == {0, 1}
     assert not is_valid_design(fsm)
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_random_design_is_valid(seed):
+    from optimizer.mutations import random_design
+
+    fsm = random_design(np.random.default_rng(seed))
+    assert is_valid_design(fsm)
+    assert parse_fsm(emit_fsm(fsm), strict=True) == fsm
