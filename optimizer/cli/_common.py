@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 import json
+import os
 import sys
 from typing import Any
 
 from rich.console import Console
 
-console = Console()  # results (stdout)
+# Piped output (no terminal, no COLUMNS) gets wide lines rather than rich's 80 columns.
+_WIDTH = None if sys.stdout.isatty() or "COLUMNS" in os.environ else 160
+console = Console(width=_WIDTH)  # results (stdout)
 err_console = Console(stderr=True)  # progress, messages (stderr)
 
 
