@@ -1,0 +1,86 @@
+"""Running many simulations: picklable jobs and an executor seam (serial, process pool, or Dask's).
+
+A job is plain data (FSM text, mission name, seed, steps, robots): never a pymunk space. Results
+come back in the order of the seeds, and a run depends only on its job, so serial and parallel
+execution give identical TraceSets.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+
+import numpy as np
+
+from sim.engine import DEFAULT_ROBOTS, DEFAULT_STEPS, canonical_fsm, simulate
+from sim.errors import MissionError
+from sim.fsm import FSM
+from sim.missions import get_mission
+from sim.trace import Trace, TraceSet
+
+
+@dataclass(frozen=True)
+class SimJob:
+    """One run to do: everything a worker process needs, as plain picklable values."""
+
+    fsm: str
+    mission: str
+    seed: int
+    steps: int = DEFAULT_STEPS
+    robots: int = DEFAULT_ROBOTS
+
+
+def run_job(job: SimJob) -> Trace:
+    """Run one job and return its trace (top-level, so executors can pickle it)."""
+    return simulate(job.fsm, job.mission, job.seed, steps=job.steps, robots=job.robots).trace
+
+
+def derive_seeds(master: int, runs: int) -> list[int]:
+    """Per-run seeds from a master seed: `SeedSequence(master).spawn(runs)`, one 63-bit integer each."""
+    if runs < 0:
+        raise MissionError(f"runs is {runs}, must be at least 0")
+    return [int(child.generate_state(2, dtype=np.uint64)[0] >> np.uint64(1))
+            for child in np.random.SeedSequence(master).spawn(runs)]
+
+
+def run_many(fsm: FSM | str, mission: str, seeds: Sequence[int], *, steps: int = DEFAULT_STEPS,
+             robots: int = DEFAULT_ROBOTS, executor: Executor | None = None, workers: int = 1,
+             progress: Callable[[int], None] | None = None) -> TraceSet:
+    """Run `fsm` in `mission` once per seed and stack the traces (ordered as `seeds`).
+
+    Serial when `workers == 1` and no executor is given; otherwise on `executor` (e.g. a Dask
+    client's `get_executor()`) or a ProcessPoolExecutor with `workers` processes. `progress`, if
+    given, is called with the number of runs finished so far after each run.
+    """
+    text = canonical_fsm(fsm)
+    name = get_mission(mission).name
+    if not seeds:
+        raise MissionError("no seeds to run")
+    if workers < 1:
+        raise MissionError(f"workers is {workers}, must be at least 1")
+    if steps < 1:
+        raise MissionError(f"steps is {steps}, must be at least 1")
+    jobs = [SimJob(text, name, int(s), steps, robots) for s in seeds]
+    traces: list[Trace | None] = [None] * len(jobs)
+    if executor is None and workers == 1:
+        for k, job in enumerate(jobs):
+            traces[k] = run_job(job)
+            if progress is not None:
+                progress(k + 1)
+    else:
+        own = executor is None
+        if own:  # compile (or load) the numba kernels once here, so forked workers inherit them
+            simulate(text, name, 0, steps=1, robots=min(robots, 2))
+        pool = ProcessPoolExecutor(max_workers=min(workers, len(jobs))) if own else executor
+        try:
+            futures = {pool.submit(run_job, job): k for k, job in enumerate(jobs)}
+            for done, future in enumerate(as_completed(futures), 1):
+                traces[futures[future]] = future.result()
+                if progress is not None:
+                    progress(done)
+        finally:
+            if own:
+                pool.shutdown(cancel_futures=True)
+    meta = {"steps": steps, "robots": robots, "simulator": "pfsm-pymunk"}
+    return TraceSet.from_traces(text, name, traces, meta=meta)  # type: ignore[arg-type]
