@@ -13,7 +13,7 @@ import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
 from optimizer.cli._common import console, err_console, print_json
-from optimizer.cli._viz import ConnectOption, RrdOption, SpawnOption, chain, cli_recording
+from optimizer.cli._viz import SEARCH_APPLICATION_ID, ConnectOption, RrdOption, SpawnOption, chain, cli_recording
 from optimizer.search import SearchConfig, read_config, search
 from sim.errors import PfsmError
 
@@ -114,7 +114,8 @@ def search_command(
     progress = Progress(TextColumn("[bold]budget"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                         TextColumn("{task.fields[status]}"), console=err_console, transient=as_json)
     try:
-        with cli_recording(rrd, spawn, connect, f"pfsm search {cfg.mission} seed {cfg.seed}") as rec, \
+        with cli_recording(rrd, spawn, connect, f"pfsm search {cfg.mission} seed {cfg.seed}",
+                          SEARCH_APPLICATION_ID) as rec, \
                 make_executor(workers, scheduler) as executor, progress:
             listener = _LiveProgress(progress, cfg.budget)
             if rec is not None:  # rerun is imported only here

@@ -12,7 +12,15 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 
 from optimizer.cli._common import console, err_console, print_json
-from optimizer.cli._viz import ConnectOption, RrdOption, SpawnOption, check_sink_options, cli_recording, wants_recording
+from optimizer.cli._viz import (
+    SIMULATE_APPLICATION_ID,
+    ConnectOption,
+    RrdOption,
+    SpawnOption,
+    check_sink_options,
+    cli_recording,
+    wants_recording,
+)
 from sim.errors import FSMError, MissionError, PfsmError
 from sim.fsm import emit_fsm, parse_fsm
 
@@ -79,7 +87,8 @@ def simulate(
     if recording:  # rerun is imported only here
         from viz import record_simulations
 
-        with cli_recording(rrd, spawn, connect, f"pfsm simulate {name} seed {seed}") as rec:
+        with cli_recording(rrd, spawn, connect, f"pfsm simulate {name} seed {seed}",
+                           SIMULATE_APPLICATION_ID) as rec:
             record_simulations(rec, parsed, name, seeds[:record_runs], steps=steps, robots=robots,
                                scores=[float(s) for s in scores[:record_runs]])
     mean = float(np.mean(scores))
