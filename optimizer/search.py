@@ -35,7 +35,7 @@ RANKERS = ("random", "all", "oracle")  # besides every estimator name
 class SearchConfig:
     """Everything that determines a search; stored in the log so that `--resume` needs nothing else."""
 
-    mission: str = "aggregation"
+    mission: str = "foraging"
     budget: int = 300  # total simulation runs, the initial FSM's included
     top_k: int = 3
     neighbours: int = 30

@@ -9,7 +9,7 @@ import sys
 
 import typer
 
-from optimizer.cli import fsm_cmd
+from optimizer.cli import estimate_cmd, experiment_cmd, fsm_cmd, search_cmd, simulate_cmd
 from optimizer.cli._common import err_console
 from sim.errors import PfsmError
 
@@ -22,6 +22,10 @@ app = typer.Typer(
     add_completion=False,
 )
 fsm_cmd.register(app)
+simulate_cmd.register(app)
+search_cmd.register(app)
+estimate_cmd.register(app)
+experiment_cmd.register(app)
 
 
 def main(argv: list[str] | None = None) -> None:

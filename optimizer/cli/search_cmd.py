@@ -70,7 +70,7 @@ class _LiveProgress:
 
 def search_command(
     ctx: typer.Context,
-    mission: Annotated[str, typer.Option(help="Mission name: aggregation, foraging, shelter.")] = "aggregation",
+    mission: Annotated[str, typer.Option(help="Mission name: aggregation, foraging, shelter.")] = "foraging",
     budget: Annotated[int, typer.Option(help="Total simulation runs, the initial FSM's included.")] = 300,
     top_k: Annotated[int, typer.Option("--top-k", help="Candidates simulated per iteration.")] = 3,
     neighbours: Annotated[int, typer.Option(help="Neighbourhood size per iteration.")] = 30,
