@@ -323,6 +323,13 @@ class Neighbourhood:
 # Small numeric helpers shared by the estimators
 
 
+def discounted_returns(r: FloatArray, gamma: float) -> FloatArray:
+    """g_t = r_t + gamma g_{t+1} along the last axis (the return-to-go of every step), in one filter pass."""
+    from scipy.signal import lfilter  # scipy.signal takes ~1 s to import: only when an estimator needs it
+
+    return lfilter([1.0], [1.0, -gamma], r[..., ::-1], axis=-1)[..., ::-1]
+
+
 def ess(log_w: FloatArray) -> float:
     """Effective sample size (sum w)^2 / sum w^2 of weights given by their logs (scale-free); 0 if all zero."""
     lw = np.asarray(log_w, dtype=np.float64).ravel()

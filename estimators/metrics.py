@@ -6,7 +6,6 @@ import math
 
 import numpy as np
 import numpy.typing as npt
-from scipy import stats
 
 from estimators._core import EstimatorError
 
@@ -35,6 +34,8 @@ def pearson(measured: npt.ArrayLike, predicted: npt.ArrayLike) -> float:
     J, P = _pair(measured, predicted)
     if np.ptp(J) == 0 or np.ptp(P) == 0:
         return math.nan
+    from scipy import stats  # imported on use: scipy.stats costs ~0.5 s at start-up
+
     return float(stats.pearsonr(J, P).statistic)
 
 
@@ -43,6 +44,8 @@ def spearman(measured: npt.ArrayLike, predicted: npt.ArrayLike) -> float:
     J, P = _pair(measured, predicted)
     if np.ptp(J) == 0 or np.ptp(P) == 0:
         return math.nan
+    from scipy import stats
+
     return float(stats.spearmanr(J, P).statistic)
 
 

@@ -11,7 +11,6 @@ from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
-from scipy.signal import lfilter
 from scipy.special import logsumexp
 
 from estimators import seed as _seed  # noqa: F401  (the seed's estimators register first)
@@ -19,6 +18,7 @@ from estimators._core import (
     FloatArray,
     Neighbourhood,
     RunStats,
+    discounted_returns,
     ess,
     register_estimator,
     run_mean,
@@ -170,7 +170,7 @@ def _dawis_records(nb: Neighbourhood, gamma: float, reward: str) -> dict[str, An
     (run, state) the mean discounted return of the clipped rewards, V_b(s) (the identity value of M_t)."""
     def make() -> dict[str, Any]:
         r = np.maximum(0.0, nb.step_reward(reward))  # (E, 1|N, T)
-        g = lfilter([1.0], [1.0, -gamma], r[..., ::-1], axis=-1)[..., ::-1]
+        g = discounted_returns(r, gamma)
         mask = np.broadcast_to(r > 0, (nb.E, nb.N, nb.T))
         e, i, t = np.nonzero(mask)
         state = nb.traces.state[e, i, t]

@@ -12,13 +12,13 @@ from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
-from scipy.signal import lfilter
 
 from estimators._core import (
     EstimatorError,
     FloatArray,
     Neighbourhood,
     RunStats,
+    discounted_returns,
     ess,
     register_estimator,
     run_mean,
@@ -105,7 +105,7 @@ def _dwis_records(nb: Neighbourhood, gamma: float, reward: str) -> dict[str, Any
     def make() -> dict[str, Any]:
         T = nb.T
         r = np.maximum(0.0, nb.step_reward(reward))[..., : T - 1]  # (E, 1|N, T-1)
-        g = lfilter([1.0], [1.0, -gamma], r[..., ::-1], axis=-1)[..., ::-1]
+        g = discounted_returns(r, gamma)
         is_rec = np.zeros((nb.E, nb.N, T), dtype=bool)
         is_rec[..., : T - 1] = r > 0
         e, i, t = np.nonzero(is_rec)
