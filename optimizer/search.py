@@ -69,6 +69,19 @@ class SearchConfig:
             raise PfsmError(f"unknown mutation operator in the mix; known: {', '.join(OPERATORS)}")
         if self.initial is not None:
             parse_fsm(self.initial, max_states=self.max_states)
+        if self.estimator not in RANKERS:  # fail now, not after the initial FSM's simulations
+            from estimators import list_estimators
+
+            infos = {info["name"]: info for info in list_estimators()}
+            if self.estimator not in infos:
+                raise PfsmError(f"--estimator {self.estimator!r}: known are {', '.join([*infos, *RANKERS])}")
+            allowed = {**infos[self.estimator]["options"], **infos[self.estimator]["common_options"]}
+            unknown = sorted(set(self.estimator_options) - set(allowed))
+            if unknown:
+                raise PfsmError(f"estimator {self.estimator} has no option {', '.join(unknown)}; "
+                                f"its options: {', '.join(allowed)}")
+        elif self.estimator_options:
+            raise PfsmError(f"ranker {self.estimator!r} takes no estimator options")
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)

@@ -142,6 +142,12 @@ def test_bad_configurations():
         SearchConfig(rank_by="best")
     with pytest.raises(PfsmError, match="unknown search option"):
         SearchConfig.from_dict({"budgett": 3})
+    with pytest.raises(PfsmError, match="--estimator 'dwiss': known are"):
+        SearchConfig(estimator="dwiss")
+    with pytest.raises(PfsmError, match="estimator dwis has no option window"):
+        SearchConfig(estimator="dwis", estimator_options={"window": 3})
+    with pytest.raises(PfsmError, match="ranker 'random' takes no estimator options"):
+        SearchConfig(estimator="random", estimator_options={"gamma": 0.5})
 
 
 def test_another_configuration_in_the_same_directory_is_refused(tmp_path):

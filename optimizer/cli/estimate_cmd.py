@@ -10,28 +10,10 @@ import typer
 from rich.table import Table
 
 from estimators import Neighbourhood, Prediction, list_estimators
-from optimizer.cli._common import console, err_console, print_json
+from optimizer.cli._common import console, err_console, parse_key_value, print_json
 from sim.errors import FSMError, PfsmError
 from sim.fsm import FSM, Variant, emit_fsm, parse_fsm, remove_state
 from sim.trace import TraceSet, load_traces
-
-
-def _parse_option(text: str) -> tuple[str, Any]:
-    """KEY=VALUE with VALUE read as None, a bool, an int, a float or else a string."""
-    if "=" not in text:
-        raise PfsmError(f"--option {text!r}: expected KEY=VALUE, e.g. gamma=0.95")
-    key, raw = (part.strip() for part in text.split("=", 1))
-    lowered = raw.lower()
-    if lowered in ("none", "null"):
-        return key, None
-    if lowered in ("true", "false"):
-        return key, lowered == "true"
-    for kind in (int, float):
-        try:
-            return key, kind(raw)
-        except ValueError:
-            pass
-    return key, raw
 
 
 def _read_targets(texts: list[str], file: Path | None) -> list[tuple[str, FSM]]:
@@ -107,7 +89,7 @@ def estimate(
     for name in names:
         if name not in infos:
             raise PfsmError(f"--estimator {name!r}: unknown; known: {', '.join(infos)}")
-    options = dict(_parse_option(o) for o in option or [])
+    options = dict(parse_key_value(o) for o in option or [])
     for key in options:
         if not any(key in infos[n]["options"] or key in infos[n]["common_options"] for n in names):
             raise PfsmError(f"--option {key}: none of the estimators {', '.join(names)} takes it")

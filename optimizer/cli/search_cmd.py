@@ -12,7 +12,7 @@ from typing import Annotated, Any
 import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-from optimizer.cli._common import console, err_console, print_json
+from optimizer.cli._common import console, err_console, parse_key_value, print_json
 from optimizer.cli._viz import SEARCH_APPLICATION_ID, ConnectOption, RrdOption, SpawnOption, chain, cli_recording
 from optimizer.search import SearchConfig, read_config, search
 from sim.errors import PfsmError
@@ -82,8 +82,11 @@ def search_command(
     workers: Annotated[int, typer.Option("--workers", "-j", help="Local worker processes.")] = 1,
     steps: Annotated[int, typer.Option(help="Control steps per run (0.1 s each).")] = 2500,
     robots: Annotated[int, typer.Option(help="Robots per run.")] = 20,
+    option: Annotated[list[str] | None, typer.Option("--option", "-o", help="Estimator option KEY=VALUE "
+                                                     "(repeat), e.g. -o gamma=0.95")] = None,
     mix: Annotated[str, typer.Option(help="Mutation operator mix: all, kuckling, thesis-params, thesis-removal.")]
     = "all",
+    max_states: Annotated[int, typer.Option("--max-states", help="Most states a design may have.")] = 4,
     patience: Annotated[int, typer.Option(help="Stop (or restart) after this many iterations without improvement; "
                                                "0: never.")] = 0,
     restart: Annotated[bool, typer.Option(help="Restart from a perturbed best instead of stopping.")] = False,
@@ -104,9 +107,12 @@ def search_command(
         cfg, out_dir = read_config(resume), resume
     else:
         options = {name: value for name, value in ctx.params.items() if name in _CONFIG_FIELDS}
+        options["estimator_options"] = dict(parse_key_value(o) for o in option or [])
         if config is not None:  # the file's values, overridden by the options given on the command line
             given = {name: value for name, value in options.items()
-                     if ctx.get_parameter_source(name).name != "DEFAULT"}
+                     if name in ctx.params and ctx.get_parameter_source(name).name != "DEFAULT"}
+            if option:
+                given["estimator_options"] = options["estimator_options"]
             cfg = SearchConfig.from_toml(config, **given)
         else:
             cfg = SearchConfig.from_dict(options)
