@@ -5,11 +5,13 @@ from __future__ import annotations
 import json
 import os
 import sys
+from pathlib import Path
 from typing import Any
 
 from rich.console import Console
 
-from sim.errors import PfsmError
+from sim.errors import FSMError, PfsmError
+from sim.fsm import FSM, parse_fsm
 
 # Piped output (no terminal, no COLUMNS) gets wide lines rather than rich's 80 columns.
 _WIDTH = None if sys.stdout.isatty() or "COLUMNS" in os.environ else 160
@@ -38,3 +40,24 @@ def parse_key_value(text: str) -> tuple[str, Any]:
         except ValueError:
             pass
     return key, raw
+
+
+def read_fsm_file(path: Path, **parse_options: Any) -> list[tuple[str, FSM]]:
+    """The FSMs of a file, one per line (blank lines and `#` comments skipped), each with its `file:line`.
+
+    Any problem (unreadable file, no FSM, an invalid line) raises one error naming the file and line.
+    """
+    try:
+        lines = path.read_text().splitlines()
+    except OSError as exc:
+        raise PfsmError(f"{path}: cannot read ({exc.strerror})") from None
+    out = []
+    for n, line in enumerate(lines, 1):
+        if line.strip() and not line.lstrip().startswith("#"):
+            try:
+                out.append((f"{path}:{n}", parse_fsm(line, **parse_options)))
+            except FSMError as exc:
+                raise FSMError(f"{path}:{n}: {exc}") from None
+    if not out:
+        raise FSMError(f"{path}: no FSM in the file")
+    return out

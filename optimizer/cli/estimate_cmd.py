@@ -10,29 +10,22 @@ import typer
 from rich.table import Table
 
 from estimators import Neighbourhood, Prediction, list_estimators
-from optimizer.cli._common import console, err_console, parse_key_value, print_json
+from optimizer.cli._common import console, err_console, parse_key_value, print_json, read_fsm_file
 from sim.errors import FSMError, PfsmError
 from sim.fsm import FSM, Variant, emit_fsm, parse_fsm, remove_state
 from sim.trace import TraceSet, load_traces
 
 
 def _read_targets(texts: list[str], file: Path | None) -> list[tuple[str, FSM]]:
-    items: list[tuple[str, str]] = [(f"target {k + 1}", t) for k, t in enumerate(texts)]
-    if file is not None:
+    items = []
+    for k, text in enumerate(texts):
         try:
-            lines = file.read_text().splitlines()
-        except OSError as exc:
-            raise PfsmError(f"{file}: cannot read ({exc.strerror})") from None
-        items += [(f"{file}:{n}", line) for n, line in enumerate(lines, 1)
-                  if line.strip() and not line.lstrip().startswith("#")]
-    out = []
-    for where, text in items:
-        try:
-            fsm = parse_fsm(text)
+            items.append((f"target {k + 1}", parse_fsm(text)))
         except FSMError as exc:
-            raise FSMError(f"{where}: {exc}") from None
-        out.append((fsm.id if fsm.id is not None else where, fsm))
-    return out
+            raise FSMError(f"target {k + 1}: {exc}") from None
+    if file is not None:
+        items += read_fsm_file(file)
+    return [(fsm.id if fsm.id is not None else where, fsm) for where, fsm in items]
 
 
 def _finite(x: float | None) -> float | None:

@@ -9,7 +9,7 @@ from typing import Annotated
 import typer
 from rich.table import Table
 
-from optimizer.cli._common import console, err_console, print_json
+from optimizer.cli._common import console, err_console, print_json, read_fsm_file
 from optimizer.cli.search_cmd import make_executor
 from optimizer.experiments import TARGET_KINDS, PredictionResult, prediction_experiment
 from sim.errors import PfsmError
@@ -21,13 +21,10 @@ def read_base(base: str | None, base_file: Path | None, line: int) -> FSM:
     if (base is None) == (base_file is None):
         raise PfsmError("give exactly one of --base or --base-file")
     if base_file is not None:
-        try:
-            lines = [x for x in base_file.read_text().splitlines() if x.strip()]
-        except OSError as exc:
-            raise PfsmError(f"{base_file}: cannot read ({exc.strerror})") from None
-        if not 1 <= line <= len(lines):
-            raise PfsmError(f"--line {line}: {base_file} has {len(lines)} FSM line(s)")
-        base = lines[line - 1]
+        fsms = read_fsm_file(base_file)
+        if not 1 <= line <= len(fsms):
+            raise PfsmError(f"--line {line}: {base_file} has {len(fsms)} FSM(s)")
+        return fsms[line - 1][1]
     return parse_fsm(base)
 
 

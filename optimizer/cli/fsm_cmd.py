@@ -8,7 +8,7 @@ from typing import Annotated
 import typer
 from rich.table import Table
 
-from optimizer.cli._common import console, print_json
+from optimizer.cli._common import console, print_json, read_fsm_file
 from sim.errors import FSMError
 from sim.fsm import FSM, emit_fsm, parse_fsm
 
@@ -69,21 +69,9 @@ def check(
     if (text is None) == (file is None):
         raise FSMError("give exactly one of TEXT or --file")
     if file is not None:
-        try:
-            lines = file.read_text().splitlines()
-        except OSError as exc:
-            raise FSMError(f"{file}: cannot read ({exc.strerror})") from None
-        items = [(f"{file}:{n}", line) for n, line in enumerate(lines, 1) if line.strip()]
-        if not items:
-            raise FSMError(f"{file}: no FSM in the file")
+        fsms = [fsm for _, fsm in read_fsm_file(file, strict=strict)]
     else:
-        items = [("argument", text)]
-    fsms = []
-    for where, line in items:
-        try:
-            fsms.append(parse_fsm(line, strict=strict))
-        except FSMError as exc:
-            raise FSMError(f"{where}: {exc}" if file is not None else str(exc)) from None
+        fsms = [parse_fsm(text, strict=strict)]
     if as_json:
         print_json([fsm_to_dict(f) for f in fsms] if file is not None else fsm_to_dict(fsms[0]))
         return

@@ -11,7 +11,7 @@ import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from optimizer.cli._common import console, err_console, print_json
+from optimizer.cli._common import console, err_console, print_json, read_fsm_file
 from optimizer.cli._viz import (
     SIMULATE_APPLICATION_ID,
     ConnectOption,
@@ -29,17 +29,10 @@ def _read_fsm(text: str | None, file: Path | None) -> str:
     if (text is None) == (file is None):
         raise FSMError("give exactly one of --fsm TEXT or --fsm-file FILE")
     if file is not None:
-        try:
-            lines = [line for line in file.read_text().splitlines() if line.strip()]
-        except OSError as exc:
-            raise FSMError(f"{file}: cannot read ({exc.strerror})") from None
-        if len(lines) != 1:
-            raise FSMError(f"{file}: holds {len(lines)} FSMs; give a file with exactly one")
-        try:
-            parse_fsm(lines[0])
-        except FSMError as exc:
-            raise FSMError(f"{file}: {exc}") from None
-        return lines[0]
+        fsms = read_fsm_file(file)
+        if len(fsms) != 1:
+            raise FSMError(f"{file}: holds {len(fsms)} FSMs; give a file with exactly one")
+        return emit_fsm(fsms[0][1])
     return text  # type: ignore[return-value]
 
 
