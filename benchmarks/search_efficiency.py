@@ -5,8 +5,9 @@ run the local search from the same initial FSM and print the best measured mean 
 after every measured FSM, then a summary: the final best score per ranker and the runs each
 ranker needed to reach the final score of `all`. Results go to benchmarks/results/.
 
-    .venv/bin/python benchmarks/search_efficiency.py                # small scale (minutes)
-    .venv/bin/python benchmarks/search_efficiency.py --full         # thesis scale (hours)
+    .venv/bin/python benchmarks/search_efficiency.py                  # small scale (~1 minute)
+    .venv/bin/python benchmarks/search_efficiency.py --scale medium   # 1200-step runs (~15 minutes)
+    .venv/bin/python benchmarks/search_efficiency.py --scale full     # thesis scale (hours)
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ from optimizer.search import SearchConfig, search
 
 SCALES = {
     "small": dict(budget=60, runs=5, steps=400, robots=20, neighbours=20, top_k=3, seeds=2),
+    "medium": dict(budget=150, runs=10, steps=1200, robots=20, neighbours=20, top_k=3, seeds=3),
     "full": dict(budget=300, runs=30, steps=2500, robots=20, neighbours=30, top_k=3, seeds=5),
 }
 INITIAL = {  # a fixed start per mission: a plain random walk, so every ranker starts equal
@@ -48,28 +50,34 @@ def curve(out: Path) -> list[tuple[int, float]]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--full", action="store_true", help="thesis scale (30 runs x 2500 steps, budget 300)")
+    parser.add_argument("--scale", choices=sorted(SCALES), default="small",
+                        help="full: the thesis scale (30 runs x 2500 steps, budget 300)")
     parser.add_argument("--missions", nargs="+", default=list(INITIAL))
     parser.add_argument("--rankers", nargs="+", default=["dwis", "random", "all"])
     parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--mix", default="all", help="mutation operator mix (thesis-params: the thesis's variation)")
+    parser.add_argument("--initial", help="initial FSM for every mission (default: a random walk)")
+    parser.add_argument("--tag", default="", help="suffix of the results file name")
     args = parser.parse_args()
-    scale = SCALES["full" if args.full else "small"]
-    lines = [f"# search_efficiency.py {'--full' if args.full else '(small scale)'} on {time.strftime('%Y-%m-%d')}, "
+    scale = SCALES[args.scale]
+    lines = [f"# search_efficiency.py --scale {args.scale} on {time.strftime('%Y-%m-%d')}, "
              f"python {platform.python_version()}, {args.workers} workers",
-             f"# scale: {json.dumps(scale)}"]
+             f"# scale: {json.dumps(scale)}, mix {args.mix}, initial {args.initial or 'a random walk'}"]
     print("\n".join(lines), flush=True)
-    summary = {}
+    summary, curves = {}, {}
     with ProcessPoolExecutor(args.workers) as pool, tempfile.TemporaryDirectory() as tmp:
         for mission in args.missions:
             for ranker in args.rankers:
                 finals = []
                 for seed in range(scale["seeds"]):
-                    config = SearchConfig(mission=mission, estimator=ranker, seed=seed, initial=INITIAL[mission],
+                    config = SearchConfig(mission=mission, estimator=ranker, seed=seed, mix=args.mix,
+                                          initial=args.initial or INITIAL[mission],
                                           **{k: v for k, v in scale.items() if k != "seeds"})
                     out = Path(tmp) / f"{mission}-{ranker}-{seed}"
                     started = time.perf_counter()
                     result = search(config, out, executor=pool)
                     points = curve(out)
+                    curves[(mission, ranker, seed)] = points
                     finals.append(result.best_mean)
                     line = (f"{mission:12s} {ranker:8s} seed {seed}: best {result.best_mean:8.4g} after "
                             f"{result.budget_used} runs ({time.perf_counter() - started:6.1f} s); curve "
@@ -77,13 +85,21 @@ def main() -> None:
                     print(line, flush=True)
                     lines.append(line)
                 summary[(mission, ranker)] = finals
-    lines.append("# summary: mean (std) of the final best measured score over seeds")
+    lines.append("# summary: final best measured score, mean (std) over seeds; and the runs each ranker spent to "
+                 "first reach the final score of `all` on the same seed (- : never)")
+    first = len(lines)
     for (mission, ranker), finals in summary.items():
-        lines.append(f"{mission:12s} {ranker:8s} {np.mean(finals):8.4g} ({np.std(finals):.3g})")
-    print("\n".join(lines[-len(summary) - 1:]))
+        reach = []
+        for seed in range(scale["seeds"]):
+            target = curves[(mission, "all", seed)][-1][1] if (mission, "all", seed) in curves else None
+            hit = [u for u, b in curves[(mission, ranker, seed)] if target is not None and b >= target]
+            reach.append(str(hit[0]) if hit else "-")
+        lines.append(f"{mission:12s} {ranker:8s} {np.mean(finals):8.4g} ({np.std(finals):.3g})   "
+                     f"runs to reach `all`: {' '.join(reach)}")
+    print("\n".join(lines[first - 1:]))
     results = Path(__file__).parent / "results"
     results.mkdir(exist_ok=True)
-    name = "search_efficiency_full.txt" if args.full else "search_efficiency.txt"
+    name = f"search_efficiency_{args.scale}{'_' + args.tag if args.tag else ''}.txt"
     (results / name).write_text("\n".join(lines) + "\n")
 
 
