@@ -13,7 +13,9 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Any
 
-from estimators import per_decision as _per_decision  # noqa: F401  (registers the estimators)
+from estimators import marginal as _marginal  # noqa: F401  (registers the estimators)
+from estimators import model_based as _model_based  # noqa: F401
+from estimators import per_decision as _per_decision  # noqa: F401
 from estimators._core import (
     EstimatorError,
     Neighbourhood,

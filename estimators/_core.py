@@ -28,7 +28,7 @@ from sim.trace import TraceSet
 FloatArray = npt.NDArray[np.float64]
 ZERO_LOG = -1e12  # stands for log 0 inside matrix products (see Neighbourhood.log_ratio_matrix)
 LIKELIHOODS = ("automode", "seed")
-REWARDS = ("swarm", "credit")
+REWARDS = ("swarm", "credit", "auto")  # auto: the credit when the traces have it, else swarm
 
 
 class EstimatorError(PfsmError, ValueError):
@@ -54,11 +54,18 @@ class Prediction:
 
 @dataclass(frozen=True)
 class RunStats:
-    """What an estimator computed for one target: `combine(counts)` maps run counts (B, runs) to (B,) values."""
+    """What an estimator computed for one target: `combine(counts)` maps run counts (B, runs) to (B,) values.
+
+    `combine` is exact (the estimator on the traces with runs repeated `counts` times). Estimators
+    whose exact recomputation is costly (a T-step propagation per resample) may add `bootstrap`, a
+    cheaper approximation of `combine` (e.g. first order around all counts = 1) that the bootstrap
+    interval then uses; the point estimate always comes from `combine`.
+    """
 
     combine: Callable[[FloatArray], FloatArray]
     ess: float | None = None
     extra: dict[str, float] = field(default_factory=dict)
+    bootstrap: Callable[[FloatArray], FloatArray] | None = None
 
 
 @dataclass(frozen=True)
@@ -220,9 +227,16 @@ class Neighbourhood:
             logr[..., 0] = -np.inf  # the target never starts where the traces start
         return logr
 
+    def resolve_reward(self, reward: str) -> str:
+        """"auto" -> "credit" when the traces carry per-robot credit, else "swarm"; others unchanged."""
+        if reward == "auto":
+            return "credit" if self.traces.credit is not None else "swarm"
+        return reward
+
     def step_reward(self, reward: str) -> FloatArray:
         """Per-robot reward per step: r_t / N broadcast as (runs, 1, steps), or the credit (runs, robots, steps)."""
         tr = self.traces
+        reward = self.resolve_reward(reward)
         if reward == "swarm":
             if tr.reward is None:
                 raise EstimatorError("this estimator needs per-step rewards, and the traces have none "
@@ -235,6 +249,7 @@ class Neighbourhood:
 
     def episode_return(self, reward: str) -> FloatArray:
         """Per-robot return (runs, robots): F_e / N (swarm, from the scores) or the sum of its credit."""
+        reward = self.resolve_reward(reward)
         if reward == "swarm":
             return np.broadcast_to((self.traces.scores / self.N)[:, None], (self.E, self.N))
         return self.step_reward("credit").sum(axis=-1)
@@ -407,7 +422,8 @@ def register_estimator(name: str, description: str, options: Mapping[str, Any] |
 
 def _load_builtins() -> None:
     """Import the modules that register the built-in estimators (works without `estimators/__init__`)."""
-    import estimators.per_decision  # noqa: F401  (imports estimators.seed first)
+    import estimators.marginal  # noqa: F401
+    import estimators.model_based  # noqa: F401  (imports estimators.per_decision and estimators.seed first)
 
 
 def get_estimator(name: str) -> EstimatorInfo:
@@ -463,6 +479,7 @@ def run_estimator(nb: Neighbourhood, name: str, options: Mapping[str, Any]) -> l
     """Score every target of `nb` with one estimator; bootstrap intervals when `ci` is set."""
     info = get_estimator(name)
     opts = _check_options(info, options)
+    opts["reward"] = nb.resolve_reward(opts["reward"])
     stats = info.func(nb, opts)
     ones = np.ones((1, nb.E))
     counts = None
@@ -476,7 +493,7 @@ def run_estimator(nb: Neighbourhood, name: str, options: Mapping[str, Any]) -> l
             value = float(st.combine(ones)[0])
             interval = None
             if counts is not None:
-                boot = st.combine(counts)
+                boot = (st.bootstrap or st.combine)(counts)
                 lo, hi = np.quantile(boot, [alpha, 1.0 - alpha])
                 interval = (float(lo), float(hi))
         out.append(Prediction(value=value, ess=st.ess, interval=interval, estimator=name,

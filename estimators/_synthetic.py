@@ -6,6 +6,12 @@ the ground class is a Markov chain, the neighbour count a binomial draw, and eac
 unit reward with a probability depending on (behaviour, ground). Nothing in the environment
 depends on the transition parameters, so importance sampling over the controller's decisions is
 exact here: the true mean score of any target is what simulating it gives.
+
+`lag=0` (default): the sensors and reward of step t follow the module of the state current at t.
+`lag=1`: they follow the module of the state at t-1, as in the simulator and in ARGoS (the wheel
+command chosen at t-1 moves the robot before step t's sensing); step 0 follows `start_behaviour`.
+With lag=1, (ground, neighbours) is exactly the Markov chain driven by the executed module that
+the model-based estimators assume.
 """
 
 from __future__ import annotations
@@ -37,6 +43,8 @@ class SyntheticEnv:
     reward: npt.NDArray[np.float64] = field(default_factory=lambda: np.array(
         [[0.05, 0.01, 0.02], [0.0, 0.0, 0.0], [0.02, 0.01, 0.10], [0.10, 0.01, 0.0],
          [0.03, 0.02, 0.03], [0.01, 0.0, 0.01]]))  # (6, 3): P(reward 1 | behaviour, ground)
+    lag: int = 0  # 1: step t's sensors and reward follow the module run at t-1 (physical timing)
+    start_behaviour: int = 1  # with lag=1, the module behind step 0 (nothing has run yet: stop)
 
 
 def simulate_synthetic(fsm: FSM, *, runs: int, robots: int, steps: int, seed: int | np.random.Generator = 0,
@@ -63,8 +71,12 @@ def simulate_synthetic(fsm: FSM, *, runs: int, robots: int, steps: int, seed: in
     s = np.zeros(R, np.int64)
     g = np.ones(R, np.int64)  # gray before the first step
     entry = np.ones(R, bool)
+    previous = np.full(R, -1, np.int64)  # the state at t-1 (-1 before the start)
     for t in range(steps):
-        beh = codes[s]
+        if env.lag == 0:
+            beh = codes[s]
+        else:
+            beh = np.where(previous >= 0, codes[np.maximum(previous, 0)], env.start_behaviour)
         g = (rng.random(R)[:, None] < cum_ground[beh, g]).argmax(axis=1)
         n = rng.binomial(env.max_neighbours, rate[beh])
         credit[:, t] = rng.random(R) < env.reward[beh, g]
@@ -74,6 +86,7 @@ def simulate_synthetic(fsm: FSM, *, runs: int, robots: int, steps: int, seed: in
         state[:, t], next_state[:, t], checked[:, t], fired[:, t] = s, nxt, ~entry, f
         neighbours[:, t], ground[:, t] = n, g
         entry = nxt != s
+        previous = s
         s = nxt
 
     def stack(a: np.ndarray) -> np.ndarray:

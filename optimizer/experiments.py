@@ -5,6 +5,7 @@ two most active transitions, single-state removals, random operator mutations), 
 target with the same seeds (common random numbers), predict every target with each estimator
 from the base's traces, and score the predictions (NSE, Pearson, Spearman, p_k, top-3 hit).
 `local-search` is the same protocol on a neighbourhood drawn as the search draws it.
+`benchmarks/prediction_quality.py` runs the prediction protocol over missions, bases and kinds.
 """
 
 from __future__ import annotations
@@ -22,8 +23,12 @@ from sim.errors import PfsmError
 from sim.fsm import FSM, Variant, emit_fsm, remove_state
 from sim.trace import TraceSet
 
-TARGET_KINDS = ("params-mild", "params-drastic", "removal", "random", "neighbourhood")
+TARGET_KINDS = ("params-mild", "params-drastic", "removal", "random", "neighbourhood", "behaviour")
 _SIGMA = {"params-mild": 0.1, "params-drastic": 0.4}
+#: the mutations that change what a state does, not when it leaves: invisible to importance sampling
+BEHAVIOUR_MIX = {"change_behaviour": 1.0, "change_behaviour_param": 1.0, "add_state": 1.0}
+
+EstimatorSpec = str | tuple[str, str, dict]  # a name, or (label, name, options) for a variant
 
 
 def make_targets(base: FSM, traces: TraceSet, kind: str, count: int, rng: np.random.Generator,
@@ -34,12 +39,13 @@ def make_targets(base: FSM, traces: TraceSet, kind: str, count: int, rng: np.ran
     a perturbation of std 0.1 / 0.4 on probabilities (xi moves by 1-2, eta by 20 x std);
     removal: every single-state removal (the thesis keeps them even when states become
     unreachable); random: mutations by the Kuckling et al. operators; neighbourhood: what the
-    search draws (every operator, the thesis's variation included).
+    search draws (every operator, the thesis's variation included); behaviour: the operators that
+    change a state's behaviour module or parameter, or add a state (`BEHAVIOUR_MIX`).
     """
     if kind == "removal":
         return [remove_state(base, k) for k in range(base.n_states)] if base.n_states > 1 else []
-    if kind in ("random", "neighbourhood"):  # neighbourhood: as the search draws it (every operator)
-        mix = MIXES["kuckling" if kind == "random" else "all"]
+    if kind in ("random", "neighbourhood", "behaviour"):  # neighbourhood: as the search draws it (every operator)
+        mix = BEHAVIOUR_MIX if kind == "behaviour" else MIXES["kuckling" if kind == "random" else "all"]
         ctx = MutationContext(max_states=max(max_states, base.n_states), activity=transition_activity(traces))
         return neighbourhood(base, rng, count, mix=mix, context=ctx)
     if kind not in _SIGMA:
@@ -66,7 +72,7 @@ class EstimatorScore:
     nse: float  # mean normalised squared error over targets
     pearson: float
     spearman: float
-    top3_hit: bool  # does the top 3 by prediction contain the best measured target?
+    top3_hit: bool  # does the top 3 by prediction contain a best measured target (any, when J ties)?
     p_k: list[float]  # k = 1..4
     seconds_per_target: float
     mean_ess: float | None = None
@@ -84,6 +90,7 @@ class PredictionResult:
     scores: list[EstimatorScore] = field(default_factory=list)
     p_k_random: list[float] = field(default_factory=list)
     p_k_perfect: list[float] = field(default_factory=list)
+    measured_se: list[float] = field(default_factory=list)  # standard error of each measured mean (std / sqrt(R))
 
 
 def score_predictions(measured: Sequence[float], base_mean: float, name: str, predictions: Sequence[float],
@@ -98,38 +105,48 @@ def score_predictions(measured: Sequence[float], base_mean: float, name: str, pr
     pk = [p_k(base_mean, J, P, k) for k in range(1, min(4, n) + 1)] if base_mean > 0 and n else []
     valid_ess = [e for e in ess if e is not None]
     return EstimatorScore(name, [float(p) for p in P], float(np.mean(nse(J, P))) if n else math.nan, *corr,
-                          bool(n and int(np.argmax(J)) in top3), pk, seconds,
+                          bool(n and np.any(J[top3] == J.max())), pk, seconds,
                           float(np.mean(valid_ess)) if valid_ess else None)
 
 
 def prediction_experiment(
-    base: FSM, mission: str, *, kind: str = "params-mild", count: int = 20, estimators: Sequence[str] = ("dwis",),
-    options: dict[str, dict] | None = None, runs: int = 30, seed: int = 0, steps: int = 2500, robots: int = 20,
-    executor: Executor | None = None, targets: Sequence[Variant] | None = None,
+    base: FSM, mission: str, *, kind: str = "params-mild", count: int = 20,
+    estimators: Sequence[EstimatorSpec] = ("dwis",), options: dict[str, dict] | None = None, runs: int = 30,
+    seed: int = 0, steps: int = 2500, robots: int = 20, executor: Executor | None = None,
+    targets: Sequence[Variant] | None = None, base_traces: TraceSet | None = None,
 ) -> PredictionResult:
-    """Run the prediction protocol for one base FSM and one kind of targets."""
+    """Run the prediction protocol for one base FSM and one kind of targets.
+
+    `estimators` holds names (with `options[name]`) or (label, name, options) variants; each is timed
+    on a fresh `Neighbourhood` (its per-behaviour work included). `base_traces`, if given, must be
+    the base's runs on the protocol's seeds (so several kinds can share one simulation of the base).
+    """
     from estimators import Neighbourhood, p_k_perfect, p_k_random
     from sim import derive_seeds, run_many
 
     seeds = derive_seeds(seed, runs)
-    base_traces = run_many(base, mission, seeds, steps=steps, robots=robots, executor=executor)
+    if base_traces is None:
+        base_traces = run_many(base, mission, seeds, steps=steps, robots=robots, executor=executor)
     if targets is None:
         targets = make_targets(base, base_traces, kind, count, np.random.default_rng([seed, 1]))
     if not targets:
         raise PfsmError(f"no targets of kind {kind!r} for this base FSM")
-    measured = [run_many(t.fsm, mission, seeds, steps=steps, robots=robots, executor=executor).mean_score
-                for t in targets]
-    hood = Neighbourhood(base, list(targets), base_traces)
+    target_scores = [run_many(t.fsm, mission, seeds, steps=steps, robots=robots, executor=executor).scores
+                     for t in targets]
+    measured = [float(np.mean(x)) for x in target_scores]
+    measured_se = [float(np.std(x, ddof=1) / math.sqrt(len(x))) if len(x) > 1 else math.nan for x in target_scores]
     scores = []
-    for name in estimators:
+    for spec in estimators:
+        label, name, opts = (spec, spec, (options or {}).get(spec, {})) if isinstance(spec, str) else spec
         started = time.perf_counter()
-        preds = hood.estimate(name, **(options or {}).get(name, {}))
+        preds = Neighbourhood(base, list(targets), base_traces).estimate(name, **opts)
         seconds = (time.perf_counter() - started) / len(targets)
-        scores.append(score_predictions(measured, base_traces.mean_score, name, [p.value for p in preds], seconds,
+        scores.append(score_predictions(measured, base_traces.mean_score, label, [p.value for p in preds], seconds,
                                         [p.ess for p in preds]))
     J, j0 = np.asarray(measured), base_traces.mean_score
     ks = range(1, min(4, len(J)) + 1)
     return PredictionResult(
         mission, emit_fsm(base, with_id=False), j0, kind, [emit_fsm(t.fsm, with_id=False) for t in targets],
         [t.label for t in targets], measured, scores,
-        [p_k_random(j0, J, k) for k in ks] if j0 > 0 else [], [p_k_perfect(j0, J, k) for k in ks] if j0 > 0 else [])
+        [p_k_random(j0, J, k) for k in ks] if j0 > 0 else [], [p_k_perfect(j0, J, k) for k in ks] if j0 > 0 else [],
+        measured_se)

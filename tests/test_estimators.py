@@ -76,7 +76,7 @@ def test_one_prediction_per_target_in_order(synth):
 def test_ess_for_weighted_estimators_only(synth):
     for name in ALL:
         pred = estimate(name, THREE, [THREE], synth)[0]
-        if name in ("naive", "ire"):
+        if name in ("naive", "ire", "model"):  # no importance weights
             assert pred.ess is None
         else:
             assert pred.ess is not None and pred.ess > 0
@@ -338,7 +338,7 @@ def test_huge_weights_neither_overflow_nor_underflow():
         for reward in ("swarm", "credit"):
             value = estimate(name, b, [pi], tr, reward=reward)[0].value
             assert not np.isnan(value)
-            if name not in ("ois", "pdis", "dois"):  # ordinary IS: e^5490 is honestly infinite
+            if name not in ("ois", "pdis", "dois", "dr"):  # ordinary IS: e^5490 is honestly infinite
                 assert np.isfinite(value)
     # per-decision weights at the reward step are moderate: w_{0:10} = 9^10 for both robots
     assert estimate("cwpdis", b, [pi], tr, reward="credit")[0].value == pytest.approx(2 * 0.5)

@@ -1,0 +1,460 @@
+"""The environment model behind `model`, `dr` and `wdr`: how the world answers each behaviour module.
+
+A robot's *environment state* x is what its conditions read, (ground class, neighbour count), plus
+optionally a memory bit (the last non-gray floor seen was black: in foraging, "probably carrying").
+From the behaviour's traces we learn, per behaviour module m (behaviour code and the parameter the
+simulator uses), P(x_{t+1} | m run at t, x_t) and the reward rate R(m, x_t) = E[r_{t+1} | m, x_t]:
+in our simulator and in ARGoS the wheel command chosen at step t moves the robot before the sensing
+(and the objective update) of step t+1, so the module of the state at t drives x_{t+1} and r_{t+1}.
+The target FSM's exact transition table is then propagated through this model (`backward`,
+`forward_gradients`), with AutoMoDe's entry-step rule (a state just entered checks nothing).
+
+The first `warmup` steps get a model of their own, one per step t, backed off along (t, m, x) ->
+(t, all modules, x) -> (t, all modules, ground[, memory]) -> the later steps' top cell: RM 1.2's
+ground class starts gray and needs a few steps of history, so a robot placed in the shelter, on a
+spot or in the nest reads gray first and jumps to its floor's class within about 5 steps, a jump
+the later steps make rarely (and which depends on where robots start, not on the module).
+
+Thin cells back off to coarser ones by additive smoothing with pseudo-count `prior` (alpha): a cell
+with c observations gets weight c / (c + alpha) on its own counts and the rest on its parent, along
+the chain (m, x) -> (m, ground, min(n, k_clip)[, memory]) -> (m, ground[, memory]) -> (all modules,
+ground[, memory]) -> the next-state marginal of all modules. (The top keeps the ground class: floors
+are persistent whatever the module, and a module's unconditional marginal would make a thin cell,
+e.g. exploration inside the shelter, leave its floor far too often.) A module without data (a
+target's new behaviour, or a behaviour state never visited) uses the pooled data of the modules
+with the same behaviour code (other parameters) if there are any; else, in a state that ran
+another module, that module's data (the model is then as blind as importance sampling there,
+instead of guessing); else (a new state) all modules pooled. `ModuleTable.kind` records which.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from sim.fsm import FSM, Behaviour, State
+
+FloatArray = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.int64]
+ModuleKey = tuple[int, int]
+
+OWN, SAME_CODE, REPLACED, POOLED = 0, 1, 2, 3  # where a module's model comes from (ModuleTable.kind)
+TableKey = tuple[ModuleKey, int]  # a module and the behaviour module it replaces (-1: none / not needed)
+LAMBDA_BYTES = 64e6  # memory for the stored value functions of one chunk of targets (forward_gradients)
+
+
+def module_key(state: State) -> ModuleKey:
+    """The behaviour module a state runs, as the simulator sees it: (code, parameter or -1).
+
+    Attraction and repulsion strengths are truncated to integers as AutoMoDe stores them, so 4.47
+    and 4.9 are the same module; exploration keeps its integer rwm.
+    """
+    b = state.behaviour
+    if b is Behaviour.EXPLORATION:
+        return int(b), int(state.param)
+    if b in (Behaviour.ATTRACTION, Behaviour.REPULSION):
+        return int(b), int(np.uint8(int(state.param)))
+    return int(b), -1
+
+
+@dataclass(frozen=True)
+class EnvCoding:
+    """Every step's environment state as one integer, and what each integer means.
+
+    `x` (runs, robots, steps) indexes the X distinct (ground, neighbours, memory) triples seen in
+    the traces; `cell_b` / `cell_c` map x to its back-off cells, `parent_b` maps a B cell to its C
+    cell, and `single_b` marks x whose B cell holds x alone (n < k_clip: no separate level there).
+    """
+
+    x: npt.NDArray[np.int32]
+    ground: IntArray
+    neighbours: IntArray
+    memory: IntArray
+    cell_b: IntArray
+    cell_c: IntArray
+    parent_b: IntArray
+    single_b: npt.NDArray[np.bool_]
+
+    @property
+    def X(self) -> int:
+        return int(self.ground.size)
+
+
+def memory_bit(ground: npt.NDArray[np.integer]) -> npt.NDArray[np.int64]:
+    """1 where the last non-gray ground class seen so far (this step included) was black, else 0."""
+    T = ground.shape[-1]
+    seen = np.where(ground != 1, np.arange(T, dtype=np.int32), -1)
+    last = np.maximum.accumulate(seen, axis=-1)
+    g_last = np.take_along_axis(ground, np.maximum(last, 0).astype(np.intp), axis=-1)
+    return ((last >= 0) & (g_last == 0)).astype(np.int64)
+
+
+def env_coding(ground: npt.NDArray[np.integer], neighbours: npt.NDArray[np.integer], k_clip: int,
+               memory: bool) -> EnvCoding:
+    """Code the traces' (ground, neighbours[, memory]) of every step; see `EnvCoding`."""
+    g = ground.astype(np.int64)
+    n = neighbours.astype(np.int64)
+    mem = memory_bit(g) if memory else np.zeros_like(g)
+    n_span = int(n.max(initial=0)) + 1
+    raw = (g * n_span + n) * 2 + mem
+    values, inverse = np.unique(raw, return_inverse=True)
+    xg, xn, xm = values // 2 // n_span, values // 2 % n_span, values % 2
+    b_raw = (xg * (k_clip + 1) + np.minimum(xn, k_clip)) * 2 + xm
+    b_values, cell_b = np.unique(b_raw, return_inverse=True)
+    c_raw = xg * 2 + xm
+    c_values, cell_c = np.unique(c_raw, return_inverse=True)
+    parent_b = np.searchsorted(c_values, b_values // 2 // (k_clip + 1) * 2 + b_values % 2)
+    single_b = np.bincount(cell_b, minlength=b_values.size)[cell_b] == 1
+    return EnvCoding(inverse.reshape(g.shape).astype(np.int32), xg, xn, xm, cell_b.astype(np.int64),
+                     cell_c.astype(np.int64), parent_b.astype(np.int64), single_b)
+
+
+@dataclass(frozen=True)
+class EnvData:
+    """Per-run sufficient statistics of the behaviour's traces for the environment model.
+
+    `counts[e, tau, m, x, x']`: transitions x_t -> x_{t+1} of run e while a state running behaviour
+    module `keys[m]` was current at t, for the time class tau = min(t, warmup) (tau < warmup: the
+    warm-up step t itself; tau = warmup: every later step); `reward[e, tau, m, x]`: the per-robot
+    rewards r_{t+1} of those steps and `rate_counts[e, tau, m, x]` their number (only the steps
+    t >= `rate_from` count for the rates); `init[e, x]`: robots starting in x; `r0[e]`: sum over
+    robots of r_0.
+    """
+
+    coding: EnvCoding
+    keys: list[ModuleKey]
+    counts: FloatArray
+    reward: FloatArray
+    rate_counts: FloatArray
+    init: FloatArray
+    r0: FloatArray
+    robots: int
+
+    @property
+    def warmup(self) -> int:
+        return int(self.counts.shape[1]) - 1
+
+
+def time_class(t: int, warmup: int) -> int:
+    """Which of the model's time classes step t's transition uses (see `EnvData`)."""
+    return min(t, warmup)
+
+
+def env_data(traces: Any, behaviour: FSM, step_reward: FloatArray, k_clip: int, memory: bool,
+             warmup: int = 0, rate_from: int = 0) -> EnvData:
+    """Collect `EnvData` from a TraceSet of `behaviour`; `step_reward` is the per-robot reward
+    (runs, 1 | robots, steps); the rates use the reward records of the transitions t >= rate_from."""
+    coding = env_coding(traces.ground, traces.neighbours, k_clip, memory)
+    keys: list[ModuleKey] = []
+    for s in behaviour.states:
+        if module_key(s) not in keys:
+            keys.append(module_key(s))
+    state_module = np.array([keys.index(module_key(s)) for s in behaviour.states], dtype=np.int64)
+    E, N, T = traces.state.shape
+    M, X, W = len(keys), coding.X, int(warmup)
+    x = coding.x.astype(np.int64)
+    r = np.broadcast_to(step_reward, (E, N, T))
+    counts = np.zeros((E, W + 1, M, X, X))
+    reward = np.zeros((E, W + 1, M, X))
+    rate_counts = np.zeros((E, W + 1, M, X))
+    if T > 1:
+        m = state_module[traces.state[..., :-1]]
+        run = np.broadcast_to(np.arange(E).reshape(E, 1, 1), m.shape)
+        tau = np.minimum(np.arange(T - 1), W)
+        cell = ((run * (W + 1) + tau) * M + m) * X + x[..., :-1]
+        counts = np.bincount((cell * X + x[..., 1:]).ravel(), minlength=E * (W + 1) * M * X * X
+                             ).astype(np.float64).reshape(E, W + 1, M, X, X)
+        late = np.broadcast_to(np.arange(T - 1) >= rate_from, cell.shape)
+        reward = np.bincount(cell[late], weights=r[..., 1:][np.broadcast_to(late, r[..., 1:].shape)],
+                             minlength=E * (W + 1) * M * X).reshape(E, W + 1, M, X)
+        rate_counts = np.bincount(cell[late], minlength=E * (W + 1) * M * X).astype(np.float64).reshape(
+            E, W + 1, M, X)
+    init = np.stack([np.bincount(x[e, :, 0], minlength=X) for e in range(E)]).astype(np.float64)
+    return EnvData(coding, keys, counts, reward, rate_counts, init, r[..., 0].sum(axis=1), N)
+
+
+@dataclass(frozen=True)
+class ModuleTable:
+    """The modules the model must answer for (the behaviour's, then the targets' new ones).
+
+    `pool[q, m]` = 1 where entry q's model is fitted on the data of behaviour module m; `kind[q]`
+    is OWN (its own data), SAME_CODE (no data of its own: the modules of the same behaviour code
+    with other parameters), REPLACED (no module of its code ran: the module it replaces in that
+    state, so the model is as blind as importance sampling there rather than guessing) or POOLED
+    (a new state with such a module: all modules pooled).
+    """
+
+    keys: list[TableKey]
+    pool: FloatArray
+    kind: IntArray
+
+    def index(self, key: ModuleKey, replaces: int = -1) -> int:
+        """The entry of module `key` in a state that ran behaviour module `replaces` (-1: a new state)."""
+        for q in ((key, replaces), (key, -1)):
+            if q in self.keys:
+                return self.keys.index(q)
+        raise KeyError(key)
+
+
+def module_table(data: EnvData, needed: Sequence[TableKey]) -> ModuleTable:
+    """Entries for the behaviour's modules plus the (module, replaced module) pairs in `needed`."""
+    has_data = data.counts.sum(axis=(0, 1, 3, 4)) > 0
+    M = len(data.keys)
+    keys: list[TableKey] = [(k, -1) for k in data.keys]
+    for key, replaces in needed:
+        if key in data.keys and has_data[data.keys.index(key)]:
+            continue  # its own data
+        same = any(k[0] == key[0] and has_data[m] for m, k in enumerate(data.keys))
+        entry = (key, -1) if same or replaces < 0 or not has_data[replaces] else (key, replaces)
+        if entry not in keys:
+            keys.append(entry)
+    pool = np.zeros((len(keys), M))
+    kind = np.zeros(len(keys), dtype=np.int64)
+    for q, (key, replaces) in enumerate(keys):
+        if q < M and has_data[q]:
+            pool[q, q] = 1.0
+            continue
+        same = np.array([k[0] == key[0] for k in data.keys]) & has_data
+        if same.any():
+            pool[q], kind[q] = same, SAME_CODE
+        elif replaces >= 0:
+            pool[q, replaces], kind[q] = 1.0, REPLACED
+        else:
+            pool[q], kind[q] = has_data.astype(np.float64), POOLED
+    return ModuleTable(keys, pool, kind)
+
+
+@dataclass(frozen=True)
+class EnvModel:
+    """A fitted model, batched over B sets of run weights: env[b, tau, q, x, x'], rate[b, tau, q, x]
+    (tau: time class, see `EnvData`), p0[b, x] (initial environment states) and r0[b] (mean
+    per-robot reward at step 0)."""
+
+    env: FloatArray
+    rate: FloatArray
+    p0: FloatArray
+    r0: FloatArray
+
+
+def fit(data: EnvData, table: ModuleTable, weights: FloatArray, prior: float) -> EnvModel:
+    """The smoothed model for each row of run weights (B, runs); see the module docstring."""
+    w = np.atleast_2d(np.asarray(weights, dtype=np.float64))
+    B, E = w.shape
+    cd = data.coding
+    X, M, W = cd.X, len(data.keys), data.warmup
+    C_all = (w @ data.counts.reshape(E, -1)).reshape(B, W + 1, M, X, X)
+    R_all = (w @ data.reward.reshape(E, -1)).reshape(B, W + 1, M, X)
+    Q_all = (w @ data.rate_counts.reshape(E, -1)).reshape(B, W + 1, M, X)  # records behind the rates
+    C_beh, R_beh, Q_beh = C_all[:, W], R_all[:, W], Q_all[:, W]  # after the warm-up: the hierarchy's data
+    C = np.einsum("qm,bmxy->bqxy", table.pool, C_beh)
+    Rs = np.einsum("qm,bmx->bqx", table.pool, R_beh)
+    Rn = np.einsum("qm,bmx->bqx", table.pool, Q_beh)
+    root_counts = C_all.sum(axis=(1, 2, 3))  # (B, X'): next-state marginal of all modules and steps
+    root = (root_counts + 1e-12) / (root_counts.sum(axis=1, keepdims=True) + 1e-12 * X)
+    total = Q_all.sum(axis=(1, 2, 3))
+    root_rate = np.divide(R_all.sum(axis=(1, 2, 3)), total, out=np.zeros(B), where=total > 0)
+    a = float(prior)
+    n_b, n_c = int(cd.parent_b.size), int(cd.cell_c.max(initial=-1)) + 1
+    Ab = np.zeros((X, n_b))
+    Ab[np.arange(X), cd.cell_b] = 1.0
+    Ac = np.zeros((X, n_c))
+    Ac[np.arange(X), cd.cell_c] = 1.0
+    N_A = C.sum(axis=-1)
+    C_B, R_B = np.einsum("bqxy,xc->bqcy", C, Ab), Rs @ Ab
+    C_C, R_C = np.einsum("bqxy,xc->bqcy", C, Ac), Rs @ Ac
+    N_B, N_C = N_A @ Ab, N_A @ Ac
+    # the top: the same ground (and memory) cell, all modules pooled (all steps), then everything pooled
+    pool_C = np.einsum("btmxy,xc->bcy", C_all, Ac)
+    pool_R = np.einsum("btmx,xc->bc", R_all, Ac)
+    pool_N = pool_C.sum(axis=-1)
+    pool_Rn = np.einsum("btmx,xc->bc", Q_all, Ac)
+    P_top = (pool_C + a * root[:, None, :]) / (pool_N + a)[..., None]  # (B, n_c, X')
+    r_top = (pool_R + a * root_rate[:, None]) / (pool_Rn + a)
+    Rn_A, Rn_B, Rn_C = Rn, Rn @ Ab, Rn @ Ac
+    P_C = (C_C + a * P_top[:, None]) / (N_C + a)[..., None]
+    P_B = (C_B + a * P_C[:, :, cd.parent_b, :]) / (N_B + a)[..., None]
+    prior_A = P_B[:, :, cd.cell_b, :]
+    P_A = np.where(cd.single_b[None, None, :, None], prior_A, (C + a * prior_A) / (N_A + a)[..., None])
+    r_C = (R_C + a * r_top[:, None]) / (Rn_C + a)
+    r_B = (R_B + a * r_C[:, :, cd.parent_b]) / (Rn_B + a)
+    prior_r = r_B[:, :, cd.cell_b]
+    r_A = np.where(cd.single_b[None, None, :], prior_r, (Rs + a * prior_r) / (Rn_A + a))
+    env = np.empty((B, W + 1, len(table.keys), X, X))
+    rate = np.empty((B, W + 1, len(table.keys), X))
+    env[:, W], rate[:, W] = P_A, r_A
+    if W:  # warm-up step t: (t, m, x) -> (t, all modules, x) -> (t, all modules, ground) -> later steps' top
+        C_w = np.einsum("qm,btmxy->btqxy", table.pool, C_all[:, :W])
+        R_w = np.einsum("qm,btmx->btqx", table.pool, R_all[:, :W])
+        Rn_w = np.einsum("qm,btmx->btqx", table.pool, Q_all[:, :W])
+        C_t, R_t = C_all[:, :W].sum(axis=2), R_all[:, :W].sum(axis=2)  # (B, W, X, X'), (B, W, X)
+        N_t, Rn_t = C_t.sum(axis=-1), Q_all[:, :W].sum(axis=2)
+        C_tc, R_tc, N_tc, Rn_tc = np.einsum("btxy,xc->btcy", C_t, Ac), R_t @ Ac, N_t @ Ac, Rn_t @ Ac
+        P_tc = (C_tc + a * P_top[:, None]) / (N_tc + a)[..., None]
+        r_tc = (R_tc + a * r_top[:, None]) / (Rn_tc + a)
+        P_t = (C_t + a * P_tc[:, :, cd.cell_c, :]) / (N_t + a)[..., None]
+        r_t = (R_t + a * r_tc[:, :, cd.cell_c]) / (Rn_t + a)
+        N_w = C_w.sum(axis=-1)
+        env[:, :W] = (C_w + a * P_t[:, :, None]) / (N_w + a)[..., None]
+        rate[:, :W] = (R_w + a * r_t[:, :, None]) / (Rn_w + a)
+    init = w @ data.init
+    p0 = init / init.sum(axis=1, keepdims=True)
+    r0 = (w @ data.r0) / (w.sum(axis=1) * data.robots)
+    return EnvModel(env, rate, p0, r0)
+
+
+# ---------------------------------------------------------------------------------------------
+# Target chains: the target FSMs' exact transition tables on the environment states
+
+
+@dataclass(frozen=True)
+class Chains:
+    """K target FSMs padded to S states: F[k, j, j', x] = P(j -> j' | checked step, x) (exact AutoMoDe
+    marginal at x's ground and neighbour count; padding states stay put), module[k, j] into the
+    ModuleTable."""
+
+    F: FloatArray
+    module: IntArray
+
+    @property
+    def K(self) -> int:
+        return int(self.F.shape[0])
+
+    @property
+    def S(self) -> int:
+        return int(self.F.shape[1])
+
+
+def chains(tables: Sequence[FloatArray], modules: Sequence[Sequence[int]], coding: EnvCoding) -> Chains:
+    """Chains from each target's `transition_likelihood` table (S_k, n_max+1, 3, S_k) and modules."""
+    K, X = len(tables), coding.X
+    S = max((t.shape[0] for t in tables), default=1)
+    F = np.zeros((K, S, S, X))
+    mod = np.zeros((K, S), dtype=np.int64)
+    for k, (tab, ms) in enumerate(zip(tables, modules, strict=True)):
+        s = tab.shape[0]
+        n = np.minimum(coding.neighbours, tab.shape[1] - 1)
+        F[k, :s, :s] = np.moveaxis(tab[:, n, coding.ground, :], 1, 2)
+        F[k, s:, s:] = np.eye(S - s)[:, :, None]
+        mod[k, :s] = ms
+    return Chains(F, mod)
+
+
+def _groups(module: IntArray) -> list[tuple[int, tuple[IntArray, IntArray]]]:
+    return [(int(m), np.nonzero(module == m)) for m in np.unique(module)]
+
+
+def _successor_values(lam: FloatArray, same: npt.NDArray[np.bool_]) -> FloatArray:
+    """L[k, j, j', x] = lam[k, j', e', x] with e' = 0 if j' == j (stayed: checks next step) else 1 (entry)."""
+    return np.where(same[None, :, :, None], lam[:, None, :, 0, :], lam[:, None, :, 1, :])
+
+
+StepHook = Callable[[int, FloatArray, FloatArray, FloatArray], None]
+
+
+def backward(env: FloatArray, rate: FloatArray, ch: Chains, T: int, hook: StepHook | None = None,
+             keep: bool = False, final_only: bool = False) -> tuple[FloatArray, FloatArray | None]:
+    """Value functions of the targets under the model, by backward recursion over t.
+
+    lam_t[k, j, e, x] = expected per-robot reward r_{t+1} + ... + r_{T-1} of a robot in target state
+    j at step t (e = 1: its entry step) with environment state x; lam_{T-1} = 0. `env` (tau, Q, X, X)
+    and `rate` (tau, Q, X) are one fitted model (step t uses time class min(t, warm-up)).
+    `hook(t, lam_next, W, Rt)` sees, at each t = T-2..0, lam_{t+1}, the reward rates Rt[k, j, x] of
+    step t and W[k, j, j', x] = sum_x' P(x' | module(j), x) lam_{t+1}[k, j', e(j, j'), x'] (the
+    model's Q-value of choosing j' is Rt + W). Returns lam_0 and, if `keep`, every lam_t stacked
+    (T, K, S, 2, X). `final_only`: the rate counts at the last transition t = T-2 only (the score is
+    a final level, see `estimators.model_based`).
+    """
+    K, S, X, warm = ch.K, ch.S, env.shape[-1], env.shape[0] - 1
+    rates = rate[:, ch.module]  # (tau, K, S, X)
+    same = np.eye(S, dtype=bool)
+    groups = _groups(ch.module)
+    lam = np.zeros((K, S, 2, X))
+    stored = np.zeros((T, K, S, 2, X)) if keep else None
+    W = np.empty((K, S, S, X))
+    diag = np.arange(S)
+    for t in range(T - 2, -1, -1):
+        tau = time_class(t, warm)
+        Rt = rates[tau] if not final_only or t == T - 2 else np.zeros_like(rates[tau])
+        L = _successor_values(lam, same)
+        for m, (kk, jj) in groups:
+            W[kk, jj] = (L[kk, jj].reshape(-1, X) @ env[tau, m].T).reshape(-1, S, X)
+        if hook is not None:
+            hook(t, lam, W, Rt)
+        new = np.empty_like(lam)
+        new[:, :, 1, :] = Rt + W[:, diag, diag, :]
+        new[:, :, 0, :] = Rt + np.einsum("kjax,kjax->kjx", ch.F, W)
+        lam = new
+        if stored is not None:
+            stored[t] = lam
+    return lam, stored
+
+
+SourceHook = Callable[[int, slice], tuple[FloatArray | None, FloatArray | None]]
+
+
+def adjoint(env: FloatArray, rate: FloatArray, ch: Chains, T: int, start: FloatArray,
+            source: SourceHook | None = None, final_only: bool = False) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Derivatives, with respect to the fitted model, of linear functionals of the value functions.
+
+    The functional is J = sum_t <xi-sources, lam_t> minus Q-terms: `start` (K, S, 2, X) weighs
+    lam_0; `source(t, targets)` may return q_t (k, S, S, X), weights of the model's Q-values
+    rate + W_t[k, j, j', x] to subtract, and m_{t+1} (k, S, 2, X), weights of lam_{t+1} to add.
+    With start = p0 in (state 0, entry) and no sources, J is the model's per-robot value; with the
+    doubly robust estimator's weighted empirical measures, J is its model-dependent part.
+
+    Returns G (K, tau, Q, X, X) = dJ / d env, Gr (K, tau, Q, X) = dJ / d rate and lam_0 (K, S, 2, X)
+    (dJ / d start). A forward pass pushes the signed measure xi_{t+1} = push(mix(xi_t) - q_t) +
+    m_{t+1} through the chain and pairs it with the stored lam_{t+1} (one chunk of targets at a time).
+    """
+    K, S, X, Q, n_tau = ch.K, ch.S, env.shape[-1], env.shape[1], env.shape[0]
+    G = np.zeros((K, n_tau, Q, X, X))
+    Gr = np.zeros((K, n_tau, Q, X))
+    lam_first = np.zeros((K, S, 2, X))
+    chunk = max(1, int(LAMBDA_BYTES // (8 * max(T, 1) * S * 2 * X)))
+    same = np.eye(S, dtype=bool)
+    diag = np.arange(S)
+    for lo in range(0, K, chunk):
+        part = slice(lo, min(K, lo + chunk))
+        sub = Chains(ch.F[part], ch.module[part])
+        kc = sub.K
+        lam0, lams = backward(env, rate, sub, T, keep=True, final_only=final_only)
+        lam_first[part] = lam0
+        groups = _groups(sub.module)
+        d = start[part].copy()
+        Gj = np.zeros((n_tau, kc, S, X, X))
+        Grj = np.zeros((n_tau, kc, S, X))
+        z = np.empty((kc, S, S, X))
+        for t in range(T - 1):
+            tau = time_class(t, n_tau - 1)
+            y = d[:, :, 0, None, :] * sub.F
+            y[:, diag, diag, :] += d[:, :, 1, :]  # entry steps stay (nothing is checked)
+            q, m_next = source(t, part) if source is not None else (None, None)
+            if q is not None:
+                y -= q
+            Gj[tau] += np.swapaxes(y, 2, 3) @ _successor_values(lams[t + 1], same)
+            if not final_only or t == T - 2:
+                Grj[tau] += y.sum(axis=2)
+            for m, (kk, jj) in groups:
+                z[kk, jj] = (y[kk, jj].reshape(-1, X) @ env[tau, m]).reshape(-1, S, X)
+            nxt = np.empty_like(d)
+            stay = z[:, diag, diag, :]
+            nxt[:, :, 0, :] = stay
+            nxt[:, :, 1, :] = z.sum(axis=1) - stay
+            d = nxt if m_next is None else nxt + m_next
+        rows = np.arange(lo, lo + kc)
+        for tau in range(n_tau):
+            for j in range(S):
+                np.add.at(G, (rows, tau, sub.module[:, j]), Gj[tau, :, j])
+                np.add.at(Gr, (rows, tau, sub.module[:, j]), Grj[tau, :, j])
+    return G, Gr, lam_first
+
+
+def start_measure(p0: FloatArray, ch: Chains) -> FloatArray:
+    """The model's initial distribution for every target: state 0, entry step, environment p0."""
+    start = np.zeros((ch.K, ch.S, 2, p0.shape[-1]))
+    start[:, 0, 1, :] = p0
+    return start

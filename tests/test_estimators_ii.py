@@ -1,0 +1,309 @@
+"""Estimators that survive drastic mutations: `mis`, `model`, `dr`, `wdr` (issue 7).
+
+Known answers come from the synthetic world with physical timing (`SyntheticEnv(lag=1)`: the module
+run at t drives the sensors and reward of t+1), where (ground, neighbours) is exactly a Markov chain
+driven by the executed module: the model's assumptions hold, and the truth of any target is what
+simulating it gives. Everything is seeded; tolerances are stated where they are used.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+from test_estimators import THREE, subset_runs, with_p
+
+import estimators.model_based as model_based
+from estimators import EstimatorError, Neighbourhood, estimate
+from estimators._core import _check_options, get_estimator
+from estimators._envmodel import EnvModel, memory_bit
+from estimators._synthetic import SyntheticEnv, simulate_synthetic, true_mean_score
+from sim.fsm import Behaviour, remove_state
+
+NEW = ["mis", "model", "dr", "wdr"]
+ENV = SyntheticEnv(lag=1)
+STEPS, ROBOTS = 40, 5
+# a drastic parameter change (leave exploration 4x more often, stay in phototaxis 4x longer), a removal
+# that changes the structure, and a behaviour change to a module the behaviour also runs elsewhere
+DRASTIC = with_p(with_p(THREE, 0, 1, 0.4), 2, 0, 0.05)
+REMOVAL = remove_state(THREE, 1)
+BEHAVIOUR = dataclasses.replace(THREE, states=(THREE.states[0], dataclasses.replace(
+    THREE.states[1], behaviour=Behaviour.PHOTOTAXIS), THREE.states[2]))
+TARGETS = [DRASTIC, REMOVAL, BEHAVIOUR]
+
+
+def _truth(target) -> tuple[float, float]:
+    return true_mean_score(getattr(target, "fsm", target), robots=ROBOTS, steps=STEPS, runs=40000, seed=7, env=ENV)
+
+
+@pytest.fixture(scope="module")
+def world():
+    """Behaviour traces (3000 runs x 5 robots x 40 steps) and the truth of each target."""
+    return simulate_synthetic(THREE, runs=3000, robots=ROBOTS, steps=STEPS, seed=8, env=ENV), \
+        [_truth(t) for t in TARGETS]
+
+
+@pytest.fixture(scope="module")
+def small():
+    return simulate_synthetic(THREE, runs=8, robots=4, steps=150, seed=5, env=ENV)
+
+
+def _stats(name: str, traces, targets, **options):
+    info = get_estimator(name)
+    nb = Neighbourhood(THREE, targets, traces)
+    opts = _check_options(info, options)
+    opts["reward"] = nb.resolve_reward(opts["reward"])
+    return info.func(nb, opts)
+
+
+# ---------------------------------------------------------------------------------------------
+# Target == behaviour
+
+
+def test_identity_on_synthetic_traces(world):
+    """mis (with its baseline) gives F_bar exactly; model, dr and wdr within 1 % (the model is
+    exact in this world; dr/wdr add zero-mean corrections of the decisions' V - Q)."""
+    traces, _ = world
+    naive = traces.mean_score
+    assert estimate("mis", THREE, [THREE], traces)[0].value == pytest.approx(naive, rel=1e-12)
+    for name in ("model", "dr", "wdr"):
+        assert estimate(name, THREE, [THREE], traces)[0].value == pytest.approx(naive, rel=0.01), name
+    assert estimate("mis", THREE, [THREE], traces, baseline=False)[0].value == pytest.approx(naive, rel=0.01)
+
+
+def test_identity_on_simulator_traces():
+    """Real (non-Markov) world, aggregation, 8 runs x 20 robots x 400 steps: mis exactly (its
+    baseline); dr and wdr within 10 % (their deviation, the sum of V - Q over the decisions, has mean
+    zero: about +-3 % here); the model within 20 % (its abstraction error, 5-10 % here)."""
+    runner = pytest.importorskip("sim.runner")
+    traces = runner.run_many(THREE, "aggregation", list(range(1, 9)), steps=400)
+    naive = traces.mean_score
+    assert naive > 0
+    values = {name: estimate(name, THREE, [THREE], traces)[0].value for name in NEW}
+    assert values["mis"] == pytest.approx(naive, rel=1e-12)
+    assert values["dr"] == pytest.approx(naive, rel=0.1) and values["wdr"] == pytest.approx(naive, rel=0.1)
+    assert values["model"] == pytest.approx(naive, rel=0.2)
+    assert estimate("mis", THREE, [THREE], traces, tail=10, buckets=3)[0].value == pytest.approx(naive, rel=1e-12)
+
+
+# ---------------------------------------------------------------------------------------------
+# Convergence to the truth where the model's assumptions hold
+
+
+@pytest.mark.parametrize("name, which", [("model", [0, 1, 2]), ("mis", [0, 1])])
+def test_converges_to_the_truth(world, name, which):
+    """On 3000 runs the estimate is within 4 standard errors (bootstrap SE of the estimate and the
+    truth's Monte Carlo SE) of the truth, and 20 datasets of 30 runs err 4 x more on average. `mis`
+    cannot see the behaviour change (target 2), the model can."""
+    traces, truths = world
+    targets = [TARGETS[k] for k in which]
+    big = estimate(name, THREE, targets, traces, ci=True, n_boot=100, level=0.6827)
+    smalls = np.array([[p.value for p in estimate(name, THREE, targets, subset_runs(traces, np.arange(k, k + 30)))]
+                       for k in range(0, 600, 30)])
+    for j, k in enumerate(which):
+        truth, se_truth = truths[k]
+        lo, hi = big[j].interval
+        se = (hi - lo) / 2
+        assert abs(big[j].value - truth) <= 4 * np.hypot(se, se_truth), (name, k, big[j].value, truth, se)
+        assert abs(big[j].value - truth) < np.mean(np.abs(smalls[:, j] - truth)) / 4, (name, k)
+    assert abs(traces.mean_score - truths[0][0]) > 0.1  # the targets really differ from the behaviour
+
+
+def test_behaviour_changes_are_seen_by_the_model_only(world):
+    traces, truths = world
+    truth = truths[2][0]
+    naive = traces.mean_score
+    assert truth - naive > 1.0  # phototaxis instead of stop earns much more
+    model = estimate("model", THREE, [BEHAVIOUR], traces)[0]
+    assert model.value == pytest.approx(truth, rel=0.03)
+    assert model.extra["changed_module_states"] == 1 and model.extra["states_without_module_data"] == 0
+    for name in ("mis", "cwpdis"):  # identical transition likelihoods: IS sees the behaviour's value
+        assert estimate(name, THREE, [BEHAVIOUR], traces)[0].value == pytest.approx(naive, rel=1e-9)
+    # dr / wdr give zero weight from the first step in the changed state: the model answers there
+    for name in ("dr", "wdr"):
+        assert estimate(name, THREE, [BEHAVIOUR], traces)[0].value == pytest.approx(truth, rel=0.05), name
+
+
+def test_a_module_never_executed_is_flagged(small):
+    """No data on a module: same code with another parameter -> that code's data; a changed state ->
+    the module it replaced (as blind as IS there: the prediction is the behaviour's own model's);
+    a new state -> all modules pooled."""
+    from sim.fsm import State, Transition, Variant
+
+    never = dataclasses.replace(THREE, states=THREE.states[:2] + (dataclasses.replace(
+        THREE.states[2], behaviour=Behaviour.REPULSION, param=3.0),))
+    other_param = dataclasses.replace(THREE, states=(dataclasses.replace(THREE.states[0], param=50),)
+                                      + THREE.states[1:])
+    added = dataclasses.replace(THREE, states=THREE.states[:2] + (dataclasses.replace(
+        THREE.states[2], transitions=THREE.states[2].transitions + (Transition(3, 5, 0.1),)),
+        State(Behaviour.REPULSION, 2.0, (Transition(0, 5, 0.2),))))
+    added = Variant(added, (0, 1, 2), "add state 3 (repulsion)")
+    a, b, c, same = estimate("model", THREE, [never, other_param, added, THREE], small)
+    assert a.extra["states_as_replaced_module"] == 1 and a.extra["states_pooled_model"] == 0
+    assert a.value == pytest.approx(same.value, rel=1e-12)
+    assert b.extra["states_without_module_data"] == 1 and b.extra["states_as_replaced_module"] == 0
+    assert c.extra["states_pooled_model"] == 1 and np.isfinite(c.value)
+
+
+# ---------------------------------------------------------------------------------------------
+# Doubly robust: unbiased whatever the model
+
+
+DR_STEPS = 20
+MILD = with_p(with_p(THREE, 2, 0, 0.12), 0, 1, 0.15)
+
+
+@pytest.fixture(scope="module")
+def dr_world():
+    truth = true_mean_score(MILD, robots=ROBOTS, steps=DR_STEPS, runs=40000, seed=21, env=ENV)
+    return truth, simulate_synthetic(THREE, runs=4000, robots=ROBOTS, steps=DR_STEPS, seed=22, env=ENV)
+
+
+def _constant_model(data, table, weights, prior):
+    """A deliberately wrong model: every environment state equally likely next, reward rate 0.3."""
+    w = np.atleast_2d(weights)
+    B, tau, Q, X = w.shape[0], data.warmup + 1, len(table.keys), data.coding.X
+    return EnvModel(np.full((B, tau, Q, X, X), 1.0 / X), np.full((B, tau, Q, X), 0.3), np.full((B, X), 1.0 / X),
+                    np.zeros(B))
+
+
+def _swapped_model(data, table, weights, prior):
+    """A deliberately wrong model fitted on other data: each module gets the next module's answers."""
+    m = _REAL_FIT(data, table, weights, prior)
+    perm = np.roll(np.arange(len(table.keys)), 1)
+    return EnvModel(m.env[:, :, perm], m.rate[:, :, perm], m.p0, m.r0)
+
+
+_REAL_FIT = model_based.fit
+
+
+@pytest.mark.parametrize("wrong", [_constant_model, _swapped_model])
+def test_dr_is_unbiased_with_a_wrong_model(dr_world, monkeypatch, wrong):
+    """Full weights, per-robot credit of independent robots: DR within 4 batch SEs of the truth even
+    though the model alone is off (checked: the wrong model's own prediction misses by > 4 SEs)."""
+    (truth, se_truth), traces = dr_world
+    monkeypatch.setattr(model_based, "fit", wrong)
+    parts = np.array_split(np.arange(traces.runs), 20)
+    values = [estimate("dr", THREE, [MILD], subset_runs(traces, p))[0].value for p in parts]
+    value = estimate("dr", THREE, [MILD], traces)[0].value
+    se = float(np.std(values, ddof=1) / np.sqrt(len(parts)))
+    assert abs(value - truth) <= 4 * np.hypot(se, se_truth), (value, truth, se)
+    wrong_model = estimate("model", THREE, [MILD], traces)[0].value
+    assert abs(wrong_model - truth) > 4 * np.hypot(se, se_truth)
+
+
+# ---------------------------------------------------------------------------------------------
+# Bootstrap: exact combine, first-order resampling, coverage
+
+
+@pytest.mark.parametrize("name, options", [("mis", {}), ("mis", {"tail": 5, "baseline": False, "buckets": 3}),
+                                           ("model", {}), ("model", {"memory": False}), ("dr", {}),
+                                           ("wdr", {"window": 10})])
+def test_first_order_bootstrap_matches_the_exact_recomputation(small, name, options):
+    """`bootstrap(counts)` (used for intervals) agrees with `combine(counts)` (exact refit) to first
+    order: derivatives in one run's weight by finite differences, and a 20 % perturbation of all."""
+    stats = _stats(name, small, [with_p(THREE, 0, 1, 0.3), remove_state(THREE, 2), remove_state(THREE, 0)],
+                   **options)
+    ones = np.ones((1, small.runs))
+    bump = ones.copy()
+    bump[0, 3] += 1e-3
+    spread = 1 + 0.2 * np.random.default_rng(0).standard_normal((1, small.runs))
+    for st in stats:
+        v = st.combine(ones)[0]
+        assert st.bootstrap(ones)[0] == pytest.approx(v, rel=1e-9)
+        exact = (st.combine(bump)[0] - v) / 1e-3
+        first = (st.bootstrap(bump)[0] - v) / 1e-3
+        assert first == pytest.approx(exact, rel=2e-3, abs=2e-3 * max(1.0, abs(v)))
+        assert st.bootstrap(spread)[0] == pytest.approx(st.combine(spread)[0], rel=0.02, abs=0.02)
+
+
+def test_every_estimator_returns_an_interval(small):
+    """Old and new: `ci=True` gives a bootstrap interval over runs that holds the point estimate."""
+    from estimators import list_estimators
+
+    for name in [d["name"] for d in list_estimators()]:
+        for p in estimate(name, THREE, [with_p(THREE, 0, 1, 0.3), remove_state(THREE, 0)], small, ci=True,
+                          n_boot=50, seed=4):
+            lo, hi = p.interval
+            assert lo <= p.value <= hi or np.isclose(lo, p.value) or np.isclose(hi, p.value), (name, p)
+
+
+def test_bootstrap_intervals_cover(world):
+    """Over 24 disjoint datasets of 40 runs, the 90 % intervals of model and mis cover the truth of
+    the drastic target at least 18 times (expected ~21.6; P(< 18 | 0.9) ~ 0.3 %)."""
+    traces, truths = world
+    truth = truths[0][0]
+    for name in ("model", "mis"):
+        covered = 0
+        for k in range(24):
+            p = estimate(name, THREE, [DRASTIC], subset_runs(traces, np.arange(40 * k, 40 * k + 40)), ci=True,
+                         n_boot=200, level=0.9, seed=k)[0]
+            covered += p.interval[0] <= truth <= p.interval[1]
+        assert covered >= 18, (name, covered)
+
+
+# ---------------------------------------------------------------------------------------------
+# Options and small pieces
+
+
+@pytest.mark.parametrize("name, options, match", [
+    ("model", {"prior": 0}, "prior"), ("model", {"k_clip": -1}, "k_clip"), ("model", {"memory": 1}, "memory"),
+    ("dr", {"window": 0}, "window"), ("mis", {"buckets": 0}, "buckets"), ("mis", {"tail": 1.5}, "tail"),
+    ("mis", {"baseline": "yes"}, "baseline"), ("mis", {"gamma": 0.9}, "no option 'gamma'"),
+])
+def test_bad_options(small, name, options, match):
+    with pytest.raises(EstimatorError, match=match):
+        estimate(name, THREE, [THREE], small, **options)
+
+
+def test_reward_auto_uses_the_credit_when_there_is_one(small):
+    a = estimate("model", THREE, [DRASTIC], small)[0].value
+    assert a == pytest.approx(estimate("model", THREE, [DRASTIC], small, reward="credit")[0].value)
+    no_credit = dataclasses.replace(small, credit=None)
+    b = estimate("model", THREE, [DRASTIC], no_credit)[0].value
+    assert b == pytest.approx(estimate("model", THREE, [DRASTIC], small, reward="swarm")[0].value)
+
+
+def test_memory_bit():
+    g = np.array([[1, 1, 0, 1, 1, 2, 1, 0]])
+    assert memory_bit(g).tolist() == [[0, 0, 1, 1, 1, 0, 0, 1]]
+
+
+# ---------------------------------------------------------------------------------------------
+# Ranking by the lower confidence bound, end to end
+
+
+TINY = dict(mission="aggregation", budget=12, top_k=2, neighbours=5, runs=3, steps=60, robots=6, seed=5,
+            rank_by="lcb")
+
+
+@pytest.mark.parametrize("name", ["model", "mis", "wdr", "dwis"])
+def test_search_ranks_by_the_lower_bound(tmp_path, name):
+    import json
+
+    from optimizer.search import SearchConfig, search
+
+    search(SearchConfig(**TINY, estimator=name, estimator_options={"n_boot": 50}), tmp_path)
+    log = [json.loads(line) for line in (tmp_path / "events.jsonl").read_text().splitlines()]
+    hoods = [e for e in log if e["event"] == "neighbourhood"]
+    assert hoods
+    for e in hoods:
+        lows = [c["interval"][0] for c in e["candidates"]]
+        assert all(c["interval"][0] <= c["interval"][1] for c in e["candidates"])
+        assert [lows[i] for i in e["order"]] == sorted(lows, reverse=True)
+
+
+def test_cli_search_rank_by_lcb(tmp_path, capsys):
+    import json
+
+    from optimizer.cli import main
+
+    with pytest.raises(SystemExit) as info:
+        main(["search", "--mission", "aggregation", "--budget", "9", "--runs", "3", "--steps", "60", "--robots", "6",
+              "--neighbours", "4", "--top-k", "2", "--estimator", "mis", "--rank-by", "lcb", "-o", "n_boot=30",
+              "-o", "tail=5", "--out", str(tmp_path / "run"), "--json"])
+    assert info.value.code in (0, None)
+    assert json.loads(capsys.readouterr().out)["estimator"] == "mis"
+    log = [json.loads(line) for line in (tmp_path / "run" / "events.jsonl").read_text().splitlines()]
+    assert all("interval" in c for e in log if e["event"] == "neighbourhood" for c in e["candidates"])
