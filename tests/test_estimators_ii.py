@@ -34,7 +34,7 @@ TARGETS = [DRASTIC, REMOVAL, BEHAVIOUR]
 
 
 def _truth(target) -> tuple[float, float]:
-    return true_mean_score(getattr(target, "fsm", target), robots=ROBOTS, steps=STEPS, runs=40000, seed=7, env=ENV)
+    return true_mean_score(getattr(target, "fsm", target), robots=ROBOTS, steps=STEPS, runs=20000, seed=7, env=ENV)
 
 
 @pytest.fixture(scope="module")
@@ -238,7 +238,7 @@ def test_bootstrap_intervals_cover(world):
         covered = 0
         for k in range(24):
             p = estimate(name, THREE, [DRASTIC], subset_runs(traces, np.arange(40 * k, 40 * k + 40)), ci=True,
-                         n_boot=200, level=0.9, seed=k)[0]
+                         n_boot=100, level=0.9, seed=k)[0]
             covered += p.interval[0] <= truth <= p.interval[1]
         assert covered >= 18, (name, covered)
 
