@@ -26,6 +26,17 @@ def events(out: Path) -> list[dict]:
     return [json.loads(line) for line in (out / "events.jsonl").read_text().splitlines()]
 
 
+def _wait_for_measurements(out: Path, count: int, proc: subprocess.Popen, timeout: float = 300) -> None:
+    """Block until the search in `out` has logged `count` measurements (a loaded CI machine may be slow)."""
+    log = out / "events.jsonl"
+    deadline = time.time() + timeout
+    while not (log.exists() and log.read_text().count('"measure"') >= count):
+        if proc.poll() is not None or time.time() > deadline:
+            proc.kill()
+            pytest.fail(f"the search did not log {count} measurements (exit code {proc.poll()})")
+        time.sleep(0.05)
+
+
 def test_budget_is_respected_exactly_and_acceptance_is_monotone(tmp_path):
     config = SearchConfig(**SMALL)
     result = search(config, tmp_path)
@@ -95,12 +106,7 @@ def test_resume_after_a_crash_gives_the_same_result(tmp_path):
 
     out = tmp_path / "crashed"
     proc = subprocess.Popen([*PFSM, *args, "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    deadline = time.time() + 120
-    while time.time() < deadline:  # kill it hard once a few FSMs are measured
-        log = out / "events.jsonl"
-        if log.exists() and log.read_text().count('"measure"') >= 3:
-            break
-        time.sleep(0.05)
+    _wait_for_measurements(out, 3, proc)  # then kill it hard
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     assert '"end"' not in (out / "events.jsonl").read_text()
@@ -119,10 +125,7 @@ def test_ctrl_c_stops_cleanly_with_a_resume_hint(tmp_path):
     out = tmp_path / "run"
     proc = subprocess.Popen([*PFSM, "search", "--budget", "300", "--runs", "3", "--steps", "60", "--robots", "6",
                              "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    deadline = time.time() + 120
-    while time.time() < deadline and not ((out / "events.jsonl").exists()
-                                          and (out / "events.jsonl").read_text().count('"measure"') >= 2):
-        time.sleep(0.05)
+    _wait_for_measurements(out, 2, proc)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130
