@@ -150,11 +150,13 @@ def test_sanity_foraging_random_walk_delivers():
 
 
 def test_run_many_on_a_given_executor():
-    from concurrent.futures import ThreadPoolExecutor
+    # A process pool: the engine is not thread-safe (pymunk objects freed by the garbage collector of
+    # one thread while another thread steps its space crashed the interpreter; see docs/simulator.md).
+    from concurrent.futures import ProcessPoolExecutor
 
     seeds = derive_seeds(3, 3)
     serial = run_many(FSMS[4], "shelter", seeds, steps=60, robots=10)
-    with ThreadPoolExecutor(2) as pool:
+    with ProcessPoolExecutor(2) as pool:
         other = run_many(FSMS[4], "shelter", seeds, steps=60, robots=10, executor=pool)
     np.testing.assert_array_equal(serial.state, other.state)
     np.testing.assert_array_equal(serial.scores, other.scores)
