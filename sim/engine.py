@@ -227,7 +227,10 @@ def simulate(fsm: FSM | str, mission: str | Mission, seed: int, *, steps: int = 
     Raises FSMError for bad FSM text and MissionError for an unknown mission or bad options.
     """
     sim = Simulation(fsm, mission, np.random.default_rng(seed), robots=robots)
-    return sim.run(steps, record_poses=record_poses, seed=int(seed))
+    try:
+        return sim.run(steps, record_poses=record_poses, seed=int(seed))
+    finally:
+        sim.world.close()
 
 
 def canonical_fsm(fsm: FSM | str) -> str:

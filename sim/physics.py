@@ -182,6 +182,16 @@ class PhysicsWorld:
         self._io = _BatchIO(space, len(order))
         self._views()
 
+    def close(self) -> None:
+        """Take every body, shape and joint out of the space.
+
+        The bodies live in reference cycles and are freed later by the garbage collector, maybe
+        in another thread; a body still attached to a (possibly freed) space is not safe to free
+        then, an orphan body is.
+        """
+        space = self.space
+        space.remove(*space.constraints, *space.shapes, *space.bodies)
+
     def _views(self) -> None:
         records = self._io.records
         cols = self._io.cols

@@ -150,8 +150,6 @@ def test_sanity_foraging_random_walk_delivers():
 
 
 def test_run_many_on_a_given_executor():
-    # A process pool: the engine is not thread-safe (pymunk objects freed by the garbage collector of
-    # one thread while another thread steps its space crashed the interpreter; see docs/simulator.md).
     from concurrent.futures import ProcessPoolExecutor
 
     seeds = derive_seeds(3, 3)
@@ -160,6 +158,20 @@ def test_run_many_on_a_given_executor():
         other = run_many(FSMS[4], "shelter", seeds, steps=60, robots=10, executor=pool)
     np.testing.assert_array_equal(serial.state, other.state)
     np.testing.assert_array_equal(serial.scores, other.scores)
+
+
+def test_simulations_in_threads_are_safe_and_identical():
+    """Before `PhysicsWorld.close`, bodies freed by the garbage collector while another thread stepped
+    its space aborted the interpreter ("Chipmunk error"); this loop reproduced it every time."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    seeds = derive_seeds(3, 12)
+    serial = run_many(FSMS[4], "shelter", seeds, steps=200, robots=10)
+    for _ in range(4):
+        with ThreadPoolExecutor(3) as pool:
+            other = run_many(FSMS[4], "shelter", seeds, steps=200, robots=10, executor=pool)
+        np.testing.assert_array_equal(serial.state, other.state)
+        np.testing.assert_array_equal(serial.scores, other.scores)
 
 
 def test_statistics_match_argos_trace_of_fsm_455():
