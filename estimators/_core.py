@@ -354,6 +354,11 @@ def ess(log_w: FloatArray) -> float:
     return float(w.sum() ** 2 / np.dot(w, w))
 
 
+def episode_weight_stats(combine: Callable[[FloatArray], FloatArray], log_w: FloatArray) -> RunStats:
+    """RunStats of an estimator with one weight per robot episode: its ESS and the share of zero weights."""
+    return RunStats(combine, ess(log_w), {"zero_weight_fraction": float(np.mean(np.isneginf(log_w)))})
+
+
 def shift(log_w: FloatArray) -> float:
     """A common log scale for weights: the largest finite log weight, 0 if there is none."""
     top = np.max(log_w, initial=-np.inf)

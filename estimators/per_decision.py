@@ -19,7 +19,7 @@ from estimators._core import (
     Neighbourhood,
     RunStats,
     discounted_returns,
-    ess,
+    episode_weight_stats,
     register_estimator,
     run_mean,
     run_sum,
@@ -40,7 +40,7 @@ def ois(nb: Neighbourhood, opts: Mapping[str, Any]) -> list[RunStats]:
         def combine(c: FloatArray, per_run=per_run, top=top) -> FloatArray:
             return _rescale(run_mean(c, per_run), top)
 
-        out.append(RunStats(combine, ess(lw), {"zero_weight_fraction": float(np.mean(np.isneginf(lw)))}))
+        out.append(episode_weight_stats(combine, lw))
     return out
 
 

@@ -19,7 +19,7 @@ from estimators._core import (
     Neighbourhood,
     RunStats,
     discounted_returns,
-    ess,
+    episode_weight_stats,
     register_estimator,
     run_mean,
     run_sum,
@@ -66,7 +66,7 @@ def wis(nb: Neighbourhood, opts: Mapping[str, Any]) -> list[RunStats]:
             n = S if opts["states"] == "all" else np.maximum((v != 0).sum(axis=1), 1)
             return run_mean(c, scores) * ratio.sum(axis=1) / n
 
-        out.append(RunStats(combine, ess(lw), {"zero_weight_fraction": float(np.mean(np.isneginf(lw)))}))
+        out.append(episode_weight_stats(combine, lw))
     return out
 
 
@@ -86,7 +86,7 @@ def pwis(nb: Neighbourhood, opts: Mapping[str, Any]) -> list[RunStats]:
         def combine(c: FloatArray, num=num, den=den) -> FloatArray:
             return nb.N * safe_div(run_sum(c, num), run_sum(c, den)[:, None]).sum(axis=1)
 
-        out.append(RunStats(combine, ess(lw), {"zero_weight_fraction": float(np.mean(np.isneginf(lw)))}))
+        out.append(episode_weight_stats(combine, lw))
     return out
 
 
