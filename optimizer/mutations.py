@@ -127,6 +127,12 @@ def _pick(rng: np.random.Generator, items: list):
     return items[int(rng.integers(len(items)))]
 
 
+def _random_transition(fsm: FSM, rng: np.random.Generator) -> tuple[int, int, Transition]:
+    """A uniformly random transition (state i, index j, the transition); the FSM must have one."""
+    i, j = _pick(rng, _transitions(fsm))
+    return i, j, fsm.states[i].transitions[j]
+
+
 def _same_states(fsm: FSM, new: FSM, label: str, ctx: MutationContext) -> Variant | None:
     if new == fsm or not is_valid_design(new, ctx.max_states):
         return None
@@ -271,11 +277,9 @@ def change_transition_end(fsm: FSM, rng: np.random.Generator, ctx: MutationConte
 
 def change_condition(fsm: FSM, rng: np.random.Generator, ctx: MutationContext) -> Variant | None:
     """Give a random transition another condition type (with random parameters)."""
-    pairs = _transitions(fsm)
-    if not pairs:
+    if not _transitions(fsm):
         return None
-    i, j = _pick(rng, pairs)
-    old = fsm.states[i].transitions[j]
+    i, j, old = _random_transition(fsm, rng)
     for _ in range(20):
         tr = _random_condition(old.target, rng)
         if tr.condition != old.condition:
@@ -286,11 +290,9 @@ def change_condition(fsm: FSM, rng: np.random.Generator, ctx: MutationContext) -
 
 def change_condition_param(fsm: FSM, rng: np.random.Generator, ctx: MutationContext) -> Variant | None:
     """Draw new parameters for a random transition's condition (same type)."""
-    pairs = _transitions(fsm)
-    if not pairs:
+    if not _transitions(fsm):
         return None
-    i, j = _pick(rng, pairs)
-    old = fsm.states[i].transitions[j]
+    i, j, old = _random_transition(fsm, rng)
     for _ in range(20):
         tr = _random_condition(old.target, rng, old.condition)
         if tr != old:
