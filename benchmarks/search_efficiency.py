@@ -1,13 +1,24 @@
-"""How many simulations does ranking save? Best measured score against simulation runs spent.
+"""Does the design loop design? Best-so-far *test* score against simulation runs spent, per search arm.
 
-For each mission, each ranker (estimators and the `random` / `all` baselines) and several seeds,
-run the local search from the same initial FSM and print the best measured mean score reached
-after every measured FSM, then a summary: the final best score per ranker and the runs each
-ranker needed to reach the final score of `all`. Results go to benchmarks/results/.
+Every search is a run directory under --runs-dir (default benchmarks/runs/search_efficiency) that
+`optimizer.search.search` resumes: a killed benchmark continues where it stopped and never
+recomputes a completed run. Searches are run seed by seed across the arms, so a partial benchmark
+covers every arm. The score that selected an FSM is biased (winner's curse), so every curve is
+the best-so-far FSM *as the search saw it* at each checkpoint, measured on the 30 fresh test
+seeds of `optimizer.search.fresh_seeds` (the same for every arm and disjoint from every search
+seed); test runs are cached in --runs-dir/test_scores.jsonl.
 
-    .venv/bin/python benchmarks/search_efficiency.py                  # small scale (~1 minute)
-    .venv/bin/python benchmarks/search_efficiency.py --scale medium   # 1200-step runs (~15 minutes)
-    .venv/bin/python benchmarks/search_efficiency.py --scale full     # thesis scale (hours)
+Arms (--scale full: 2500 steps, 20 robots, --runs 10):
+    foraging-random:  from random starts, 5 search seeds, budget 2000: default, random, irace
+    foraging-elite:   from elite 947, 5 seeds, budget 1000: default, dwis (plain top-k by the
+                      point estimate, no invisible share), random, all
+    aggregation, shelter: from random starts, 3 seeds, budget 1000: default, random, irace
+irace is Debian's r-cran-irace 3.5 over the Chocolate grammar with pfsm as its target runner
+(benchmarks/irace/); its best-so-far is its elite after each iteration.
+
+    .venv/bin/python benchmarks/search_efficiency.py --scale small    # a few minutes: the machinery
+    .venv/bin/python benchmarks/search_efficiency.py --scale full     # many hours: run it again to continue
+    .venv/bin/python benchmarks/search_efficiency.py --scale full --report-only   # tables and figures so far
 """
 
 from __future__ import annotations
@@ -16,91 +27,251 @@ import argparse
 import json
 import platform
 import sys
-import tempfile
 import time
 from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from optimizer.search import SearchConfig, search
+sys.path.insert(0, str(Path(__file__).parent))  # benchmarks/irace
+
+from optimizer.search import SearchConfig, fresh_seeds, search  # noqa: E402
+from sim import SimJob, run_job  # noqa: E402
+
+HERE = Path(__file__).parent
+ELITE_947 = ("--nstates 3 --s0 0 --rwm0 15 --n0 4 --n0x0 1 --c0x0 4 --p0x0 9 --w0x0 3.03 --n0x1 1 --c0x1 3 --p0x1 1 "
+             "--w0x1 3.88 --n0x2 1 --c0x2 5 --p0x2 0.65 --n0x3 1 --c0x3 2 --p0x3 0.13 --s1 1 --n1 1 --n1x0 1 "
+             "--c1x0 4 --p1x0 6 --w1x0 2.09 --s2 0 --rwm2 53 --n2 4 --n2x0 0 --c2x0 0 --p2x0 0.35 --n2x1 0 "
+             "--c2x1 1 --p2x1 0.82 --n2x2 1 --c2x2 3 --p2x2 6 --w2x2 5.73 --n2x3 0 --c2x3 2 --p2x3 0.42")
+RANKER_OPTIONS: dict[str, dict[str, Any]] = {  # arm name -> SearchConfig options
+    "default": {},
+    "dwis": {"estimator": "dwis", "rank_by": "estimate", "invisible_slots": 0},
+    "random": {"estimator": "random"},
+    "all": {"estimator": "all"},
+}
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str
+    mission: str
+    budget: int
+    seeds: int
+    arms: tuple[str, ...]
+    initial: str | None = None
+
+
+@dataclass(frozen=True)
+class Scale:
+    steps: int
+    robots: int
+    runs: int
+    test_runs: int
+    scenarios: tuple[Scenario, ...]
+    options: dict[str, Any] = field(default_factory=dict)
+
 
 SCALES = {
-    "small": dict(budget=60, runs=5, steps=400, robots=20, neighbours=20, top_k=3, seeds=2),
-    "medium": dict(budget=150, runs=10, steps=1200, robots=20, neighbours=20, top_k=3, seeds=3),
-    "full": dict(budget=300, runs=30, steps=2500, robots=20, neighbours=30, top_k=3, seeds=5),
-}
-INITIAL = {  # a fixed start per mission: a plain random walk, so every ranker starts equal
-    "aggregation": "--nstates 1 --s0 0 --rwm0 50",
-    "foraging": "--nstates 1 --s0 0 --rwm0 50",
-    "shelter": "--nstates 1 --s0 0 --rwm0 50",
+    "full": Scale(2500, 20, 10, 30, (
+        Scenario("foraging-random", "foraging", 2000, 5, ("default", "random", "irace")),
+        Scenario("foraging-elite", "foraging", 1000, 5, ("default", "dwis", "random", "all"), ELITE_947),
+        Scenario("aggregation-random", "aggregation", 1000, 3, ("default", "random", "irace")),
+        Scenario("shelter-random", "shelter", 1000, 3, ("default", "random", "irace")),
+    )),
+    "small": Scale(400, 20, 4, 10, (
+        Scenario("foraging-random", "foraging", 120, 2, ("default", "random")),
+        Scenario("foraging-elite", "foraging", 80, 2, ("default", "dwis", "random", "all"), ELITE_947),
+    ), {"neighbours": 12, "population": 6}),
 }
 
 
-def curve(out: Path) -> list[tuple[int, float]]:
-    """(budget used, best measured mean so far) after each charged measurement."""
+class TestScores:
+    """Scores on the fresh test seeds, cached in one append-only file (a killed benchmark loses none)."""
+
+    def __init__(self, path: Path, scale: Scale) -> None:
+        self.path, self.scale = path, scale
+        self.seeds = fresh_seeds(scale.test_runs)
+        self.cache: dict[tuple[str, str, int], float] = {}
+        if path.exists():
+            for line in path.read_text().splitlines():
+                try:
+                    r = json.loads(line)
+                except json.JSONDecodeError:
+                    continue
+                self.cache[(r["mission"], r["fsm"], r["seed"])] = r["score"]
+
+    def mean(self, mission: str, fsm: str, pool: ProcessPoolExecutor) -> float:
+        s = self.scale
+        missing = [seed for seed in self.seeds if (mission, fsm, seed) not in self.cache]
+        jobs = [SimJob(fsm, mission, seed, s.steps, s.robots) for seed in missing]
+        with open(self.path, "a") as fh:
+            for seed, trace in zip(missing, pool.map(run_job, jobs), strict=True):
+                self.cache[(mission, fsm, seed)] = trace.score
+                fh.write(json.dumps({"mission": mission, "fsm": fsm, "seed": seed, "score": trace.score}) + "\n")
+                fh.flush()
+        return float(np.mean([self.cache[(mission, fsm, seed)] for seed in self.seeds]))
+
+
+def search_trajectory(out: Path) -> list[tuple[int, str]]:
+    """(runs spent, best-so-far FSM by its search-seed mean) at every change of the best."""
     best, points = -np.inf, []
     for line in (out / "events.jsonl").read_text().splitlines():
         e = json.loads(line)
-        if e["event"] == "measure" and e["charged_runs"]:
-            best = max(best, e["mean"])
-            points.append((e["budget_used"], best))
+        if e["event"] == "end":
+            break
+        mean = None
+        if e["event"] in ("population", "restart") or (e["event"] == "decision" and e["accepted"]):
+            mean = e["mean"]
+        elif e["event"] == "measure" and e["role"] == "initial":
+            mean = e["mean"]
+        if mean is not None and mean > best:
+            best = mean
+            points.append((e.get("budget_used", points[-1][0] if points else 0), e["fsm"]))
     return points
+
+
+def checkpoints(budget: int) -> list[int]:
+    return [round(budget * f) for f in (0.125, 0.25, 0.375, 0.5, 0.625, 0.75, 0.875, 1.0)]
+
+
+def run_arm(scenario: Scenario, arm: str, seed: int, scale: Scale, runs_dir: Path,
+            pool: ProcessPoolExecutor) -> tuple[Path, float]:
+    """Run (or resume, or skip if finished) one search; returns its run directory and the wall time spent now."""
+    out = runs_dir / scenario.name / arm / f"seed-{seed}"
+    started = time.perf_counter()
+    if arm == "irace":
+        from irace.run_irace import run_irace
+
+        run_irace(scenario.mission, scenario.budget, seed + 1, out, steps=scale.steps, robots=scale.robots)
+    elif not (out / "events.jsonl").exists() or '"event": "end"' not in (out / "events.jsonl").read_text():
+        config = SearchConfig(mission=scenario.mission, budget=scenario.budget, runs=scale.runs, seed=seed,
+                              steps=scale.steps, robots=scale.robots, initial=scenario.initial, test_runs=0,
+                              **{**scale.options, **RANKER_OPTIONS[arm]})
+        search(config, out, executor=pool)
+    return out, time.perf_counter() - started
+
+
+def trajectory_of(arm: str, out: Path) -> list[tuple[int, str]]:
+    if arm == "irace":
+        from irace.run_irace import trajectory
+
+        return trajectory(out)
+    return search_trajectory(out)
+
+
+def finished(arm: str, out: Path) -> bool:
+    if arm == "irace":
+        return (out / "result.json").exists()
+    return (out / "events.jsonl").exists() and '"event": "end"' in (out / "events.jsonl").read_text()
+
+
+def curve(traj: list[tuple[int, str]], points: list[int], mission: str, tests: TestScores,
+          pool: ProcessPoolExecutor) -> list[float | None]:
+    """Test score of the best-so-far FSM at each checkpoint (None before the first FSM)."""
+    out = []
+    for budget in points:
+        seen = [fsm for used, fsm in traj if used <= budget]
+        out.append(tests.mean(mission, seen[-1], pool) if seen else None)
+    return out
+
+
+def report(scale_name: str, scale: Scale, runs_dir: Path, pool: ProcessPoolExecutor, wall: dict[str, float],
+           command: str) -> str:
+    tests = TestScores(runs_dir / "test_scores.jsonl", scale)
+    lines = [f"# search_efficiency.py --scale {scale_name}: best-so-far TEST score (mean over {scale.test_runs} "
+             f"fresh seeds) against runs spent",
+             f"# {time.strftime('%Y-%m-%d')}, python {platform.python_version()}, {platform.machine()}; "
+             f"{scale.steps} steps, {scale.robots} robots, --runs {scale.runs}; command: {command}",
+             "# median over search seeds [min, max]; with n seeds the range covers the median with probability "
+             "1 - 2^(1-n) (94% at 5, 75% at 3); runs spent: search runs only (test runs are extra)"]
+    figure: dict[str, dict[str, tuple[list[int], np.ndarray]]] = {}
+    for sc in scale.scenarios:
+        points = checkpoints(sc.budget)
+        lines.append(f"\n## {sc.name} ({sc.mission}, budget {sc.budget}, start: "
+                     f"{'elite 947' if sc.initial else 'random'})")
+        lines.append(f"{'arm':8s} {'done':>5s} " + " ".join(f"{p:>16d}" for p in points))
+        figure[sc.name] = {}
+        for arm in sc.arms:
+            outs = [runs_dir / sc.name / arm / f"seed-{s}" for s in range(sc.seeds)]
+            done = [o for o in outs if finished(arm, o)]
+            if not done:
+                lines.append(f"{arm:8s} {0:>2d}/{sc.seeds:<2d} (not run yet)")
+                continue
+            curves = np.array([[np.nan if v is None else v for v in curve(trajectory_of(arm, o), points, sc.mission,
+                                                                          tests, pool)] for o in done])
+            med = np.nanmedian(curves, axis=0)
+            lo, hi = np.nanmin(curves, axis=0), np.nanmax(curves, axis=0)
+            cells = " ".join(f"{m:6.1f} [{a:4.1f},{b:4.1f}]" for m, a, b in zip(med, lo, hi, strict=True))
+            lines.append(f"{arm:8s} {len(done):>2d}/{sc.seeds:<2d} {cells}")
+            figure[sc.name][arm] = (points, curves)
+    if wall:
+        lines.append("\n# wall time of the searches run by this invocation (s): "
+                     + ", ".join(f"{k} {v:.0f}" for k, v in wall.items()))
+    _plot(figure, HERE / "results" / f"search_efficiency_{scale_name}.png")
+    return "\n".join(lines) + "\n"
+
+
+def _plot(figure: dict[str, dict[str, tuple[list[int], np.ndarray]]], path: Path) -> None:
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        print("matplotlib is not installed (pip install 'pfsm[report]'): no figure", file=sys.stderr)
+        return
+    panels = [name for name, arms in figure.items() if arms]
+    if not panels:
+        return
+    fig, axes = plt.subplots(1, len(panels), figsize=(4.6 * len(panels), 3.8), squeeze=False)
+    for ax, name in zip(axes[0], panels, strict=True):
+        for arm, (points, curves) in figure[name].items():
+            med = np.nanmedian(curves, axis=0)
+            line, = ax.plot(points, med, marker="o", markersize=3, label=f"{arm} (n={len(curves)})")
+            ax.fill_between(points, np.nanmin(curves, axis=0), np.nanmax(curves, axis=0), color=line.get_color(),
+                            alpha=0.15)
+        ax.set_title(name)
+        ax.set_xlabel("simulation runs spent")
+        ax.set_ylabel("best-so-far test score")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.suptitle("median and range over search seeds; scores on 30 fresh test seeds", fontsize=9)
+    fig.tight_layout()
+    path.parent.mkdir(exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--scale", choices=sorted(SCALES), default="small",
-                        help="full: the thesis scale (30 runs x 2500 steps, budget 300)")
-    parser.add_argument("--missions", nargs="+", default=list(INITIAL))
-    parser.add_argument("--rankers", nargs="+", default=["dwis", "random", "all"])
+    parser.add_argument("--scale", choices=sorted(SCALES), default="small")
+    parser.add_argument("--runs-dir", type=Path, default=HERE / "runs" / "search_efficiency")
     parser.add_argument("--workers", type=int, default=2)
-    parser.add_argument("--mix", default="all", help="mutation operator mix (thesis-params: the thesis's variation)")
-    parser.add_argument("--initial", help="initial FSM for every mission (default: a random walk)")
-    parser.add_argument("--tag", default="", help="suffix of the results file name")
+    parser.add_argument("--scenarios", nargs="+", help="only these scenarios (default: all of the scale)")
+    parser.add_argument("--arms", nargs="+", help="only these arms")
+    parser.add_argument("--report-only", action="store_true", help="no new searches: tables and figures so far")
     args = parser.parse_args()
     scale = SCALES[args.scale]
-    lines = [f"# search_efficiency.py --scale {args.scale} on {time.strftime('%Y-%m-%d')}, "
-             f"python {platform.python_version()}, {args.workers} workers",
-             f"# scale: {json.dumps(scale)}, mix {args.mix}, initial {args.initial or 'a random walk'}"]
-    print("\n".join(lines), flush=True)
-    summary, curves = {}, {}
-    with ProcessPoolExecutor(args.workers) as pool, tempfile.TemporaryDirectory() as tmp:
-        for mission in args.missions:
-            for ranker in args.rankers:
-                finals = []
-                for seed in range(scale["seeds"]):
-                    config = SearchConfig(mission=mission, estimator=ranker, seed=seed, mix=args.mix,
-                                          initial=args.initial or INITIAL[mission],
-                                          **{k: v for k, v in scale.items() if k != "seeds"})
-                    out = Path(tmp) / f"{mission}-{ranker}-{seed}"
-                    started = time.perf_counter()
-                    result = search(config, out, executor=pool)
-                    points = curve(out)
-                    curves[(mission, ranker, seed)] = points
-                    finals.append(result.best_mean)
-                    line = (f"{mission:12s} {ranker:8s} seed {seed}: best {result.best_mean:8.4g} after "
-                            f"{result.budget_used} runs ({time.perf_counter() - started:6.1f} s); curve "
-                            + " ".join(f"{u}:{b:.4g}" for u, b in points))
-                    print(line, flush=True)
-                    lines.append(line)
-                summary[(mission, ranker)] = finals
-    lines.append("# summary: final best measured score, mean (std) over seeds; and the runs each ranker spent to "
-                 "first reach the final score of `all` on the same seed (- : never)")
-    first = len(lines)
-    for (mission, ranker), finals in summary.items():
-        reach = []
-        for seed in range(scale["seeds"]):
-            target = curves[(mission, "all", seed)][-1][1] if (mission, "all", seed) in curves else None
-            hit = [u for u, b in curves[(mission, ranker, seed)] if target is not None and b >= target]
-            reach.append(str(hit[0]) if hit else "-")
-        lines.append(f"{mission:12s} {ranker:8s} {np.mean(finals):8.4g} ({np.std(finals):.3g})   "
-                     f"runs to reach `all`: {' '.join(reach)}")
-    print("\n".join(lines[first - 1:]))
-    results = Path(__file__).parent / "results"
-    results.mkdir(exist_ok=True)
-    name = f"search_efficiency_{args.scale}{'_' + args.tag if args.tag else ''}.txt"
-    (results / name).write_text("\n".join(lines) + "\n")
+    runs_dir = args.runs_dir / args.scale
+    runs_dir.mkdir(parents=True, exist_ok=True)
+    chosen = [sc for sc in scale.scenarios if not args.scenarios or sc.name in args.scenarios]
+    wall: dict[str, float] = {}
+    command = " ".join(["benchmarks/search_efficiency.py", *sys.argv[1:]])
+    with ProcessPoolExecutor(args.workers) as pool:
+        if not args.report_only:
+            for seed in range(max(sc.seeds for sc in chosen)):  # seed by seed: a partial run covers every arm
+                for sc in chosen:
+                    for arm in sc.arms:
+                        if seed >= sc.seeds or (args.arms and arm not in args.arms):
+                            continue
+                        out, spent = run_arm(sc, arm, seed, scale, runs_dir, pool)
+                        wall[f"{sc.name}/{arm}/{seed}"] = spent
+                        print(f"{sc.name} {arm} seed {seed}: done in {spent:.0f} s ({out})", flush=True)
+        text = report(args.scale, scale, runs_dir, pool, wall, command)
+    print(text)
+    (HERE / "results" / f"search_efficiency_{args.scale}.txt").write_text(text)
 
 
 if __name__ == "__main__":

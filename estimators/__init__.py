@@ -18,9 +18,11 @@ from estimators import model_based as _model_based  # noqa: F401
 from estimators import per_decision as _per_decision  # noqa: F401
 from estimators._core import (
     EstimatorError,
+    Improvement,
     Neighbourhood,
     Prediction,
     RunStats,
+    estimate_improvement,
     list_estimators,
     register_estimator,
 )
@@ -40,6 +42,12 @@ def estimate(name: str, behaviour: FSM | None, targets: Sequence[FSM | Variant],
     return Neighbourhood(behaviour, targets, traces).estimate(name, **options)
 
 
+def improvement(name: str, behaviour: FSM, targets: Sequence[FSM | Variant], traces: TraceSet,
+                **options: Any) -> list[Improvement]:
+    """Each target's predicted gain over `behaviour` itself, paired bootstrap included (see `Improvement`)."""
+    return estimate_improvement(Neighbourhood(behaviour, [*targets, behaviour], traces), name, options)
+
+
 def rank(name: str, behaviour: FSM | None, targets: Sequence[FSM | Variant], traces: TraceSet,
          **options: Any) -> list[int]:
     """Indices of `targets`, best predicted first (ties keep the targets' order)."""
@@ -47,5 +55,6 @@ def rank(name: str, behaviour: FSM | None, targets: Sequence[FSM | Variant], tra
     return sorted(range(len(values)), key=lambda k: -values[k])
 
 
-__all__ = ["estimate", "rank", "list_estimators", "register_estimator", "Neighbourhood", "Prediction",
-           "RunStats", "EstimatorError", "nse", "pearson", "spearman", "p_k", "p_k_random", "p_k_perfect"]
+__all__ = ["estimate", "improvement", "Improvement", "rank", "list_estimators", "register_estimator",
+           "Neighbourhood", "Prediction", "RunStats", "EstimatorError", "nse", "pearson", "spearman", "p_k",
+           "p_k_random", "p_k_perfect"]

@@ -504,3 +504,49 @@ def run_estimator(nb: Neighbourhood, name: str, options: Mapping[str, Any]) -> l
         out.append(Prediction(value=value, ess=st.ess, interval=interval, estimator=name,
                               target=target.label, extra=dict(st.extra)))
     return out
+
+
+@dataclass(frozen=True)
+class Improvement:
+    """A target's predicted gain over the behaviour FSM itself, with its uncertainty.
+
+    `delta` compares the target's estimate with the same estimator's estimate of the behaviour on
+    the same traces (an estimator's scale need not be the mean score: D_WIS sums discounted
+    per-state returns), and the bootstrap resamples whole runs with the same counts for both, so
+    the uncertainty is that of the difference. `flat`: delta is 0 in every resample, i.e. the
+    traces hold no evidence about the change (all weights 1, or no reward the weights could move).
+    """
+
+    value: float
+    delta: float
+    p_improve: float  # share of resamples with delta > 0
+    expected_gain: float  # mean over resamples of max(delta, 0)
+    lower: float  # the (1 - level) / 2 quantile of delta
+    ess: float | None
+    flat: bool
+
+
+def estimate_improvement(nb: Neighbourhood, name: str, options: Mapping[str, Any]) -> list[Improvement]:
+    """`Improvement` of every target of `nb` (whose last target must be the behaviour itself)."""
+    info = get_estimator(name)
+    opts = _check_options(info, options)
+    opts["reward"] = nb.resolve_reward(opts["reward"])
+    stats = info.func(nb, opts)
+    rng = np.random.default_rng(opts["seed"])
+    counts = np.vstack([np.ones((1, nb.E)),
+                        rng.multinomial(nb.E, np.full(nb.E, 1.0 / nb.E), size=opts["n_boot"]).astype(np.float64)])
+    with np.errstate(over="ignore", invalid="ignore"):
+        values = np.stack([(st.bootstrap or st.combine)(counts) for st in stats])  # (targets, 1 + B)
+        values[:, 0] = [float(st.combine(counts[:1])[0]) for st in stats]
+    base = values[-1]
+    alpha = (1.0 - opts["level"]) / 2.0
+    out = []
+    for st, row in zip(stats[:-1], values[:-1], strict=True):
+        delta = np.nan_to_num(row - base, nan=0.0)
+        boot = delta[1:]
+        scale = max(1.0, float(np.abs(base).max()))
+        out.append(Improvement(value=float(row[0]), delta=float(delta[0]), p_improve=float(np.mean(boot > 0)),
+                               expected_gain=float(np.mean(np.maximum(boot, 0.0))),
+                               lower=float(np.quantile(boot, alpha)), ess=st.ess,
+                               flat=bool(np.all(np.abs(delta) <= 1e-9 * scale))))
+    return out

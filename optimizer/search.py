@@ -1,10 +1,28 @@
-"""The design loop: mutate the current FSM, rank the neighbourhood with an estimator, simulate only the top-k.
+"""The design loop: mutate the current FSM, rank the neighbourhood with an estimator, race the top-k.
 
-Every simulation run is written to the run directory as soon as it completes and every estimate,
-measurement and decision is appended to an event log (one JSON line each, flushed as written).
-The loop is deterministic for a seed (iteration i draws from `default_rng([seed, i])`), so
-resuming replays it, takes completed runs from disk instead of simulating them again, and reaches
-the same result as an uninterrupted search.
+Each iteration:
+
+1. draws a neighbourhood of the current FSM and sorts every candidate by the evidence the
+   current FSM's traces hold about it (`optimizer.evidence`): duplicates of an FSM already measured
+   and no-ops (changes confined to states no run visited) are skipped without simulation;
+2. ranks the *visible* candidates by the estimator's predicted improvement over the current
+   (a paired bootstrap: `--rank-by`), and gives the *invisible* ones (behaviour changes, new
+   states, the initial state: no importance weight sees them) an explicit share of the top-k,
+   ranked at random or by an estimator that does see them (`--invisible-ranker model`);
+3. races the top-k on the common seeds (`optimizer.racing`): 2, then 5, then ... `--runs` seeds,
+   dropping a candidate as soon as a paired test says it is worse than the current;
+4. accepts the best survivor of the full `--runs` seeds if its mean beats the current's (or, a
+   bounded number of times in a row, equals it: a sideways move off a plateau).
+
+Without `--initial` the search starts from the winner of a race among `--population` random
+designs, as irace's first iteration does. At the end, the start and the best FSM are measured
+on `--test-runs` fresh seeds that no part of the search used: the gap to the search-seed mean
+is the selection bias (winner's curse).
+
+Nothing is lost: every run's score is appended to `scores.jsonl` and its trace written as it
+completes; every estimate, measurement, drop and decision goes to an event log. The loop is
+deterministic for a seed (iteration i draws from `default_rng([seed, i])`), so resuming replays
+it, takes completed runs from disk, and reaches the same result as an uninterrupted search.
 """
 
 from __future__ import annotations
@@ -13,6 +31,8 @@ import dataclasses
 import hashlib
 import json
 import os
+import shutil
+import time
 import tomllib
 from collections.abc import Callable, Sequence
 from concurrent.futures import Executor, as_completed
@@ -22,13 +42,18 @@ from typing import Any
 
 import numpy as np
 
+from optimizer.evidence import INVISIBLE, NOOP, VISIBLE, classify, visited_states
 from optimizer.mutations import MIXES, OPERATORS, MutationContext, neighbourhood, random_design, transition_activity
+from optimizer.racing import paired_worse_p, race_stages
 from sim.errors import PfsmError
 from sim.fsm import FSM, Variant, emit_fsm, parse_fsm
 from sim.trace import Trace, TraceSet
 
-LOG_VERSION = 1
+LOG_VERSION = 2
 RANKERS = ("random", "all", "oracle")  # besides every estimator name
+RANK_BY = ("ei", "p-improve", "lcb", "estimate")
+IDLE_LIMIT = 25  # iterations in a row with nothing to race (all duplicates or no-ops) before stopping
+TEST_MASTER = 2_147_483_647  # test seeds: derive_seeds(TEST_MASTER, n), the same for every search
 
 
 @dataclass(frozen=True)
@@ -36,50 +61,56 @@ class SearchConfig:
     """Everything that determines a search; stored in the log so that `--resume` needs nothing else."""
 
     mission: str = "foraging"
-    budget: int = 300  # total simulation runs, the initial FSM's included
+    budget: int = 1000  # simulation runs the search may spend (the test runs at the end are extra)
     top_k: int = 3
     neighbours: int = 30
-    runs: int = 30  # runs per measured FSM (the same seeds for every FSM: common random numbers)
+    runs: int = 10  # seeds an FSM must be measured on to be accepted (the same for every FSM)
     estimator: str = "dwis"  # an estimator name, or a ranker in RANKERS
     estimator_options: dict[str, Any] = field(default_factory=dict)
-    rank_by: str = "estimate"  # or "lcb": the lower end of the estimator's bootstrap interval
+    rank_by: str = "ei"  # see RANK_BY: expected gain, probability of improvement, lower bound, point delta
+    invisible_slots: int = 1  # of the top-k, kept for candidates the estimator cannot see
+    invisible_ranker: str = "random"  # or an estimator that sees behaviour changes, e.g. "model"
+    race_first: int = 2  # seeds of a race's first stage (0: no racing, every candidate on all --runs)
+    race_alpha: float = 0.1  # level of the paired test that drops a candidate
+    population: int = 16  # random designs raced for the start when there is no --initial
+    sideways: int = 3  # most consecutive sideways moves (a candidate equal to the current)
+    rebaseline: bool = True  # measure each new current on fresh seeds: its selecting seeds flatter it
     seed: int = 0
     steps: int = 2500
     robots: int = 20
     mix: str | dict[str, float] = "all"
     max_states: int = 4
-    patience: int = 0  # iterations without improvement before stopping / restarting (0: never)
-    restart: bool = False  # after `patience` failures, restart from a perturbed best instead of stopping
-    initial: str | None = None  # AutoMoDe string; None: a random design
+    patience: int = 8  # iterations without improvement before restarting / stopping (0: never)
+    restart: bool = True  # after `patience` failures, restart from a perturbed best instead of stopping
+    initial: str | None = None  # AutoMoDe string; None: the winner of a race among random designs
+    test_runs: int = 30  # fresh seeds for the final score of the start and the best FSM (0: none)
 
     def __post_init__(self) -> None:
-        for name in ("budget", "top_k", "neighbours", "runs", "steps", "robots", "max_states"):
+        for name in ("budget", "top_k", "neighbours", "runs", "steps", "robots", "max_states", "population"):
             if getattr(self, name) < 1:
                 raise PfsmError(f"--{name.replace('_', '-')} must be at least 1, got {getattr(self, name)}")
-        if self.patience < 0:
-            raise PfsmError(f"--patience must be >= 0, got {self.patience}")
+        for name in ("patience", "invisible_slots", "race_first", "sideways", "test_runs"):
+            if getattr(self, name) < 0:
+                raise PfsmError(f"--{name.replace('_', '-')} must be >= 0, got {getattr(self, name)}")
+        if not 0 < self.race_alpha < 1:
+            raise PfsmError(f"--race-alpha must be strictly between 0 and 1, got {self.race_alpha}")
         if self.budget < self.runs:
             raise PfsmError(f"--budget {self.budget} is smaller than --runs {self.runs}: "
                             "not even the initial FSM can be measured")
-        if self.rank_by not in ("estimate", "lcb"):
-            raise PfsmError(f"--rank-by must be 'estimate' or 'lcb', got {self.rank_by!r}")
+        if self.rank_by not in RANK_BY:
+            raise PfsmError(f"--rank-by must be one of {', '.join(RANK_BY)}, got {self.rank_by!r}")
         if isinstance(self.mix, str) and self.mix not in MIXES:
             raise PfsmError(f"unknown operator mix {self.mix!r}; known: {', '.join(MIXES)}")
         if isinstance(self.mix, dict) and any(name not in OPERATORS for name in self.mix):
             raise PfsmError(f"unknown mutation operator in the mix; known: {', '.join(OPERATORS)}")
         if self.initial is not None:
             parse_fsm(self.initial, max_states=self.max_states)
+        if self.seed == TEST_MASTER:
+            raise PfsmError(f"--seed {TEST_MASTER} is reserved: it derives the test seeds")
+        if self.invisible_ranker != "random":
+            _check_estimator("--invisible-ranker", self.invisible_ranker, {})
         if self.estimator not in RANKERS:  # fail now, not after the initial FSM's simulations
-            from estimators import list_estimators
-
-            infos = {info["name"]: info for info in list_estimators()}
-            if self.estimator not in infos:
-                raise PfsmError(f"--estimator {self.estimator!r}: known are {', '.join([*infos, *RANKERS])}")
-            allowed = {**infos[self.estimator]["options"], **infos[self.estimator]["common_options"]}
-            unknown = sorted(set(self.estimator_options) - set(allowed))
-            if unknown:
-                raise PfsmError(f"estimator {self.estimator} has no option {', '.join(unknown)}; "
-                                f"its options: {', '.join(allowed)}")
+            _check_estimator("--estimator", self.estimator, self.estimator_options)
         elif self.estimator_options:
             raise PfsmError(f"ranker {self.estimator!r} takes no estimator options")
 
@@ -106,15 +137,40 @@ class SearchConfig:
         return cls.from_dict({**data, **overrides})
 
 
+def _check_estimator(flag: str, name: str, options: dict[str, Any]) -> None:
+    from estimators import list_estimators
+
+    infos = {info["name"]: info for info in list_estimators()}
+    if name not in infos:
+        known = [*infos, *RANKERS] if flag == "--estimator" else [*infos, "random"]
+        raise PfsmError(f"{flag} {name!r}: known are {', '.join(known)}")
+    allowed = {**infos[name]["options"], **infos[name]["common_options"]}
+    unknown = sorted(set(options) - set(allowed))
+    if unknown:
+        raise PfsmError(f"estimator {name} has no option {', '.join(unknown)}; its options: {', '.join(allowed)}")
+
+
 @dataclass(frozen=True)
 class SearchResult:
     best_fsm: str
-    best_mean: float
-    budget_used: int
+    best_mean: float  # on the search's seeds: biased upwards, it selected the FSM
+    best_test_mean: float | None  # on --test-runs fresh seeds: the honest score
+    start_fsm: str
+    start_mean: float
+    start_test_mean: float | None
+    budget_used: int  # runs simulated for the search
+    test_runs_used: int  # runs simulated on the test seeds (not in the budget)
     iterations: int
     accepted: int
     reason: str  # why the search stopped
     estimator: str
+
+
+def fresh_seeds(n: int) -> list[int]:
+    """The fresh seeds of the final scores: the same for every search, so searches compare on them."""
+    from sim import derive_seeds
+
+    return derive_seeds(TEST_MASTER, n)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -122,31 +178,74 @@ class SearchResult:
 
 
 class RunStore:
-    """Completed simulation runs on disk, one small .npz each, keyed by (FSM, mission, steps, robots, seed)."""
+    """Completed runs on disk: every score in `scores.jsonl` (appended, flushed), traces in `runs/<key>/<seed>.npz`.
+
+    A trace is kept only while its FSM may still become the current one: `prune` deletes the
+    traces of an FSM that lost (its scores stay), so a long search needs disk for its currents only.
+    """
 
     def __init__(self, root: Path, mission: str, steps: int, robots: int) -> None:
         self.root, self.mission, self.steps, self.robots = root, mission, steps, robots
+        self._scores: dict[tuple[str, int], float] = {}
+        path = root / "scores.jsonl"
+        root.mkdir(parents=True, exist_ok=True)
+        if path.exists():
+            for line in path.read_text().splitlines():
+                try:
+                    rec = json.loads(line)
+                except json.JSONDecodeError:  # a line cut by a crash: its run is redone (or read from its .npz)
+                    continue
+                self._scores[(rec["key"], rec["seed"])] = rec["score"]
+        self._fh = open(path, "a")  # noqa: SIM115 (kept open for the search's lifetime)
+
+    def key(self, fsm_text: str) -> str:
+        return hashlib.sha256(f"{fsm_text}|{self.mission}|{self.steps}|{self.robots}".encode()).hexdigest()[:20]
 
     def _path(self, fsm_text: str, seed: int) -> Path:
-        key = hashlib.sha256(f"{fsm_text}|{self.mission}|{self.steps}|{self.robots}".encode()).hexdigest()[:20]
-        return self.root / key / f"{seed}.npz"
+        return self.root / "runs" / self.key(fsm_text) / f"{seed}.npz"
 
-    def get(self, fsm_text: str, seed: int) -> Trace | None:
+    def score(self, fsm_text: str, seed: int) -> float | None:
+        found = self._scores.get((self.key(fsm_text), seed))
+        if found is None:  # killed between writing a trace and its score line
+            trace = self.trace(fsm_text, seed)
+            if trace is not None:
+                self._append(fsm_text, seed, trace.score)
+                return trace.score
+        return found
+
+    def trace(self, fsm_text: str, seed: int) -> Trace | None:
         path = self._path(fsm_text, seed)
         if not path.exists():
             return None
         return TraceSet.load(path, fsm=fsm_text, mission=self.mission).run(0)
 
-    def put(self, fsm_text: str, seed: int, trace: Trace) -> None:
-        path = self._path(fsm_text, seed)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(".tmp")
-        TraceSet.from_traces(fsm_text, self.mission, [trace]).save(tmp)
-        os.replace(tmp, path)  # atomic: a crash never leaves a half-written run behind
+    def put(self, fsm_text: str, seed: int, trace: Trace, keep_trace: bool = True) -> None:
+        if keep_trace:
+            path = self._path(fsm_text, seed)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_suffix(".tmp")
+            TraceSet.from_traces(fsm_text, self.mission, [trace]).save(tmp)
+            os.replace(tmp, path)  # atomic: a crash never leaves a half-written run behind
+        self._append(fsm_text, seed, trace.score)
+
+    def _append(self, fsm_text: str, seed: int, score: float) -> None:
+        self._scores[(self.key(fsm_text), seed)] = score
+        self._fh.write(json.dumps({"key": self.key(fsm_text), "seed": seed, "score": score}) + "\n")
+        self._fh.flush()
+
+    def prune(self, fsm_text: str) -> None:
+        shutil.rmtree(self.root / "runs" / self.key(fsm_text), ignore_errors=True)
+
+    def close(self) -> None:
+        self._fh.close()
 
 
 class EventLog:
-    """Append-only JSON lines; on resume, replayed events already in the file are checked, not rewritten."""
+    """Append-only JSON lines; on resume, replayed events already in the file are checked, not rewritten.
+
+    A trailing `paused` event (a stop by --time-limit) is dropped on reading: the resumed search
+    continues from where it paused.
+    """
 
     def __init__(self, path: Path, listener: Callable[[dict], None] | None = None) -> None:
         self.path = path
@@ -161,6 +260,8 @@ class EventLog:
                     if n == len(lines):  # a line cut by a crash: drop it, it will be replayed
                         break
                     raise PfsmError(f"{path}:{n}: corrupt event log line") from None
+            while self.existing and self.existing[-1].get("event") == "paused":
+                self.existing.pop()
             with open(path, "w") as fh:  # rewrite without a possibly cut last line
                 fh.writelines(json.dumps(e) + "\n" for e in self.existing)
         self.count = 0
@@ -195,179 +296,400 @@ def read_config(out_dir: Path) -> SearchConfig:
 
 
 # ---------------------------------------------------------------------------------------------
-# The loop
+# Measuring
 
 
 class _Measurer:
-    """Measures FSMs on the common seeds: from disk when a run is already there, else by simulation."""
+    """Scores of FSMs on seeds: from disk when a run is there, else simulated (in one batch per call).
 
-    def __init__(self, config: SearchConfig, store: RunStore, executor: Executor | None, seeds: list[int]) -> None:
-        self.config, self.store, self.executor, self.seeds = config, store, executor, seeds
+    The budget is charged once per (FSM, seed) the search asks for, whether it was simulated now or
+    taken from disk, so a resumed search counts exactly as the original did.
+    """
+
+    def __init__(self, config: SearchConfig, store: RunStore, executor: Executor | None) -> None:
+        self.config, self.store, self.executor = config, store, executor
         self.budget_used = 0
-        self.cache: dict[str, TraceSet] = {}
-        self.charged: set[str] = set()
+        self.test_used = 0
+        self._charged: set[tuple[str, int]] = set()
+        self._tested: set[tuple[str, int]] = set()
 
-    def measure(self, fsm_text: str, charge: bool = True) -> tuple[TraceSet, int]:
-        """The TraceSet of an FSM and the runs charged to the budget (R the first time it is charged)."""
-        if fsm_text not in self.cache:
-            self.cache[fsm_text] = self._collect(fsm_text)
-        cost = 0
-        if charge and fsm_text not in self.charged:  # a replayed run counts as it did in the original search
-            self.charged.add(fsm_text)
-            cost = len(self.seeds)
-        self.budget_used += cost
-        return self.cache[fsm_text], cost
+    def scores(self, requests: Sequence[tuple[str, Sequence[int]]], *, charge: bool = True,
+               test: bool = False) -> list[np.ndarray]:
+        """The scores of each (FSM text, seeds) request; missing runs are simulated together."""
+        jobs = []
+        for text, seeds in requests:
+            for seed in seeds:
+                if self.store.score(text, seed) is None:
+                    jobs.append((text, seed))
+                account = self._tested if test else self._charged
+                if (charge or test) and (text, seed) not in account:
+                    account.add((text, seed))
+                    if test:
+                        self.test_used += 1
+                    else:
+                        self.budget_used += 1
+        self._simulate(jobs, keep_traces=not test)
+        return [np.array([self.store.score(text, s) for s in seeds], dtype=np.float64) for text, seeds in requests]
 
-    def _collect(self, fsm_text: str) -> TraceSet:
+    def traces(self, text: str, seeds: Sequence[int]) -> TraceSet:
+        """The full traces of an FSM; a run whose trace was pruned is simulated again (uncharged, identical)."""
+        found = {s: self.store.trace(text, s) for s in seeds}
+        self._simulate([(text, s) for s, t in found.items() if t is None], keep_traces=True)
+        return TraceSet.from_traces(text, self.config.mission, [self.store.trace(text, s) for s in seeds])
+
+    def _simulate(self, jobs: list[tuple[str, int]], keep_traces: bool) -> None:
         from sim import SimJob, run_job  # the engine (pymunk) only when simulating
 
-        traces: dict[int, Trace] = {}
-        missing = []
-        for seed in self.seeds:
-            trace = self.store.get(fsm_text, seed)
-            if trace is None:
-                missing.append(seed)
-            else:
-                traces[seed] = trace
         c = self.config
-        jobs = [SimJob(fsm_text, c.mission, seed, c.steps, c.robots) for seed in missing]
+        sim_jobs = {SimJob(text, c.mission, seed, c.steps, c.robots): (text, seed)
+                    for text, seed in dict.fromkeys(jobs)}
         if self.executor is None:
-            for job in jobs:
-                traces[job.seed] = self._keep(job.seed, fsm_text, run_job(job))
+            for job, (text, seed) in sim_jobs.items():
+                self.store.put(text, seed, run_job(job), keep_traces)
+            return
+        futures = {self.executor.submit(run_job, job): key for job, key in sim_jobs.items()}
+        for future in as_completed(futures):  # each run is stored the moment it completes
+            text, seed = futures[future]
+            self.store.put(text, seed, future.result(), keep_traces)
+
+
+class _Paused(Exception):
+    """The --time-limit was reached: stop where the search is, resumable."""
+
+
+# ---------------------------------------------------------------------------------------------
+# The loop
+
+
+@dataclass
+class _Entry:
+    """A candidate in a race."""
+
+    fsm: FSM
+    text: str
+    label: str
+    slot: str
+    scores: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    dropped: bool = False
+
+
+class _Search:
+    def __init__(self, config: SearchConfig, out: Path, log: EventLog, executor: Executor | None,
+                 deadline: float | None) -> None:
+        self.c, self.log, self.deadline = config, log, deadline
+        self.epoch = 0
+        self.seeds = self._epoch_seeds(0)
+        self.used_seeds = set(self.seeds)
+        self.store = RunStore(out, config.mission, config.steps, config.robots)
+        self.m = _Measurer(config, self.store, executor)
+        self.known: set[str] = set()  # every FSM measured so far (canonical text)
+        self.iteration = 0
+
+    def _epoch_seeds(self, epoch: int) -> list[int]:
+        """The common seeds of an epoch: the next --runs children of the search's seed sequence."""
+        from sim import derive_seeds
+
+        return derive_seeds(self.c.seed, self.c.runs * (epoch + 1))[self.c.runs * epoch:]
+
+    # -- measurement events ------------------------------------------------------------------
+
+    def _measure(self, entries: list[_Entry], n: int, role: str, charge: bool = True) -> None:
+        """Bring every entry to n seeds, one event per entry (in entry order: deterministic)."""
+        scores = self.m.scores([(e.text, self.seeds[:n]) for e in entries], charge=charge)
+        for e, s in zip(entries, scores, strict=True):
+            new_runs = n - len(e.scores)
+            e.scores = s
+            self.known.add(e.text)
+            self.log.emit({"event": "measure", "iteration": self.iteration, "role": role, "fsm": e.text,
+                           "label": e.label, "slot": e.slot, "scores": s.tolist(), "mean": float(s.mean()),
+                           "epoch": self.epoch, "runs": n, "new_runs": new_runs if charge else 0, "budget_used": self.m.budget_used})
+
+    def _rebaseline(self, entry: _Entry) -> np.ndarray:
+        """A new current, measured on the next epoch's fresh seeds (when the budget allows).
+
+        The seeds that made it win flatter it (winner's curse): compared against that inflated
+        mean, candidates as good as it would all lose and the search would stall on lucky seeds.
+        """
+        c = self.c
+        if not c.rebaseline or self.m.budget_used + c.runs > c.budget:
+            return entry.scores
+        self.epoch += 1
+        self.seeds = self._epoch_seeds(self.epoch)
+        self.used_seeds |= set(self.seeds)
+        fresh = _Entry(entry.fsm, entry.text, entry.label, "baseline")
+        self._measure([fresh], c.runs, "baseline")
+        self.log.emit({"event": "baseline", "iteration": self.iteration, "epoch": self.epoch, "seeds": self.seeds,
+                       "fsm": entry.text, "selected_mean": float(entry.scores.mean()),
+                       "mean": float(fresh.scores.mean()), "budget_used": self.m.budget_used})
+        return fresh.scores
+
+    def _check_time(self) -> None:
+        if self.deadline is not None and time.monotonic() > self.deadline:
+            raise _Paused
+
+    def _race(self, entries: list[_Entry], role: str, reference: np.ndarray | None) -> list[_Entry]:
+        """Race `entries` stage by stage; against `reference` scores, or (None) against the leader.
+
+        Returns the survivors, each measured on all --runs seeds.
+        """
+        c = self.c
+        alive = list(entries)
+        for n in race_stages(c.runs, c.race_first):
+            if reference is not None:  # the start's race always finishes: there is nothing to report before
+                self._check_time()
+            self._measure(alive, n, role)
+            if n == c.runs:
+                break
+            if reference is None:  # a population race: the leader is the reference; equal score vectors
+                leader = max(alive, key=lambda e: e.scores.mean())  # add nothing, keep the first
+                seen: set[bytes] = set()
+                for e in alive:
+                    key = e.scores.tobytes()
+                    if key in seen:
+                        self._drop(e, n, 0.0, "equal on every seed so far to a design still in the race")
+                    seen.add(key)
+                alive = [e for e in alive if not e.dropped]
+                ref_of = {id(e): leader.scores for e in alive if e is not leader}
+            else:
+                ref_of = {id(e): reference[:n] for e in alive}
+            for e in alive:
+                if id(e) in ref_of:
+                    p = paired_worse_p(e.scores, ref_of[id(e)])
+                    if p < c.race_alpha:
+                        against = "leader" if reference is None else "current"
+                        self._drop(e, n, p, f"paired t-test: worse than the {against} (p = {p:.3g} < {c.race_alpha})")
+            alive = [e for e in alive if not e.dropped]
+        return alive
+
+    def _drop(self, e: _Entry, n: int, p: float, why: str) -> None:
+        e.dropped = True
+        self.log.emit({"event": "drop", "iteration": self.iteration, "fsm": e.text, "label": e.label,
+                       "slot": e.slot, "runs": n, "p": p, "mean": float(e.scores.mean()), "reason": why})
+
+    # -- selection ---------------------------------------------------------------------------
+
+    def _select(self, current: FSM, traces: TraceSet, variants: list[Variant], rng: np.random.Generator,
+                k: int) -> tuple[list[dict], list[tuple[int, str]]]:
+        """Every candidate's evidence and prediction (to log), and the (index, slot) of those to race."""
+        c = self.c
+        visited = visited_states(traces)
+        info: list[dict] = []
+        for v in variants:
+            text = emit_fsm(v.fsm, with_id=False)
+            info.append({"fsm": text, "label": v.label,
+                         "evidence": "duplicate" if text in self.known else classify(current, v, visited)})
+        open_ = [i for i, item in enumerate(info) if item["evidence"] not in ("duplicate", NOOP)]
+        if c.estimator in RANKERS:
+            if c.estimator == "random":
+                order = [open_[j] for j in rng.permutation(len(open_))]
+            elif c.estimator == "all":
+                order = open_
+            else:  # oracle: everything measured on all seeds, off budget, and ranked by the truth
+                truth = self.m.scores([(info[i]["fsm"], self.seeds) for i in open_], charge=False)
+                for i, t in zip(open_, truth, strict=True):
+                    info[i]["truth"] = float(t.mean())
+                order = sorted(open_, key=lambda i: (-info[i]["truth"], i))
+            return info, [(i, c.estimator) for i in order[: len(order) if c.estimator == "all" else k]]
+        visible = [i for i in open_ if info[i]["evidence"] == VISIBLE]
+        if visible:
+            from estimators import improvement
+
+            for i, imp in zip(visible, improvement(c.estimator, current, [variants[i] for i in visible], traces,
+                                                   **c.estimator_options), strict=True):
+                info[i].update(prediction=imp.value, delta=imp.delta, p_improve=imp.p_improve,
+                               expected_gain=imp.expected_gain, lower=imp.lower,
+                               ess=None if imp.ess is None else float(imp.ess))
+                if imp.flat:
+                    info[i]["evidence"] = "flat"  # structurally visible, but the traces hold no evidence
+        key = {"ei": "expected_gain", "p-improve": "p_improve", "lcb": "lower", "estimate": "delta"}[c.rank_by]
+        seen = sorted((i for i in visible if info[i]["evidence"] == VISIBLE),
+                      key=lambda i: (-info[i][key], -info[i]["delta"], i))
+        blind = [i for i in open_ if info[i]["evidence"] in (INVISIBLE, "flat")]
+        if c.invisible_ranker == "random" or not blind:
+            blind = [blind[j] for j in rng.permutation(len(blind))]
         else:
-            futures = {self.executor.submit(run_job, job): job for job in jobs}
-            for future in as_completed(futures):
-                job = futures[future]
-                traces[job.seed] = self._keep(job.seed, fsm_text, future.result())
-        return TraceSet.from_traces(fsm_text, c.mission, [traces[s] for s in self.seeds])
+            from estimators import estimate
 
-    def _keep(self, seed: int, fsm_text: str, trace: Trace) -> Trace:
-        self.store.put(fsm_text, seed, trace)
-        return trace
+            for i, pred in zip(blind, estimate(c.invisible_ranker, current, [variants[i] for i in blind], traces),
+                               strict=True):
+                info[i]["blind_prediction"] = float(pred.value)
+            blind = sorted(blind, key=lambda i: (-info[i]["blind_prediction"], i))
+        n_blind = min(c.invisible_slots, len(blind), k)
+        n_seen = min(k - n_blind, len(seen))
+        n_blind = min(k - n_seen, len(blind))  # a pool with too few candidates leaves its slots to the other
+        return info, [(i, "visible") for i in seen[:n_seen]] + [(i, "invisible") for i in blind[:n_blind]]
 
+    # -- the loop ----------------------------------------------------------------------------
 
-def _rank(config: SearchConfig, current: FSM, traces: TraceSet, variants: list[Variant],
-          rng: np.random.Generator) -> tuple[list[int], list[dict]]:
-    """Order of the neighbourhood (best first) and the per-candidate predictions to log."""
-    info: list[dict] = [{"fsm": emit_fsm(v.fsm), "label": v.label} for v in variants]
-    if config.estimator == "random":
-        return [int(i) for i in rng.permutation(len(variants))], info
-    if config.estimator in ("all", "oracle"):
-        return list(range(len(variants))), info
-    from estimators import estimate
+    def _start(self) -> tuple[FSM, np.ndarray]:
+        c = self.c
+        if c.initial:
+            start = dataclasses.replace(parse_fsm(c.initial, max_states=c.max_states), id=None)
+            entry = _Entry(start, emit_fsm(start, with_id=False), "initial", "initial")
+            self._measure([entry], c.runs, "initial")
+            return start, entry.scores
+        rng = np.random.default_rng([c.seed, 0])
+        size = max(1, min(c.population, c.budget // c.runs))  # every design could run to the end of the race
+        entries: dict[str, _Entry] = {}
+        for _ in range(50 * size):
+            if len(entries) == size:
+                break
+            fsm = random_design(rng, c.max_states)
+            text = emit_fsm(fsm, with_id=False)
+            entries.setdefault(text, _Entry(fsm, text, f"random design {len(entries)}", "population"))
+        survivors = self._race(list(entries.values()), "population", None)
+        winner = max(survivors, key=lambda e: e.scores.mean())
+        self.log.emit({"event": "population", "size": len(entries), "fsm": winner.text, "label": winner.label,
+                       "scores": winner.scores.tolist(), "mean": float(winner.scores.mean()),
+                       "budget_used": self.m.budget_used})
+        for e in entries.values():
+            if e is not winner:
+                self.store.prune(e.text)
+        return winner.fsm, self._rebaseline(winner)
 
-    options = dict(config.estimator_options)
-    if config.rank_by == "lcb":
-        options["ci"] = True
-    predictions = estimate(config.estimator, current, variants, traces, **options)
-    keys = []
-    for item, pred in zip(info, predictions, strict=True):
-        item["prediction"] = float(pred.value)
-        item["ess"] = None if pred.ess is None else float(pred.ess)
-        if pred.interval is not None:
-            item["interval"] = [float(pred.interval[0]), float(pred.interval[1])]
-        keys.append(item["interval"][0] if config.rank_by == "lcb" else item["prediction"])
-    order = sorted(range(len(variants)), key=lambda i: (-keys[i], i))  # stable: ties keep neighbourhood order
-    return order, info
+    def run(self) -> SearchResult:
+        c = self.c
+        self.log.emit({"event": "start", "version": LOG_VERSION, "config": c.to_dict(), "seeds": self.seeds})
+        self.start = self.best = self.current = None
+        self.accepted = 0
+        try:
+            current, scores = self._start()
+            self.start = self.best = (current, scores)
+            self._loop(current, scores)
+            reason = self.reason
+        except _Paused:
+            reason = "time limit"
+        return self._finish(reason)
+
+    def _loop(self, current: FSM, scores: np.ndarray) -> None:
+        c = self.c
+        traces = self.m.traces(emit_fsm(current, with_id=False), self.seeds)
+        stale = sideways = idle = 0
+        while True:
+            self._check_time()
+            if self.m.budget_used + c.runs > c.budget:
+                self.reason = "budget"
+                return
+            self.iteration += 1
+            rng = np.random.default_rng([c.seed, self.iteration])
+            ctx = MutationContext(max_states=c.max_states, activity=transition_activity(traces))
+            variants = neighbourhood(current, rng, c.neighbours, mix=c.mix, context=ctx)
+            k = min(c.top_k, (c.budget - self.m.budget_used) // c.runs)
+            info, chosen = self._select(current, traces, variants, rng, k)
+            self.log.emit({"event": "neighbourhood", "iteration": self.iteration, "ranker": c.estimator,
+                           "rank_by": c.rank_by, "candidates": info, "chosen": [i for i, _ in chosen],
+                           "slots": [s for _, s in chosen]})
+            if c.estimator == "all":
+                chosen = chosen[: (c.budget - self.m.budget_used) // c.runs]
+            entries = [_Entry(variants[i].fsm, info[i]["fsm"], variants[i].label, slot) for i, slot in chosen]
+            survivors = self._race(entries, "candidate", scores) if entries else []
+            winner = max(survivors, key=lambda e: e.scores.mean(), default=None)  # first of equals
+            improved = bool(winner is not None and winner.scores.mean() > scores.mean())
+            level = bool(winner is not None and not improved and winner.scores.mean() == scores.mean())
+            move = improved or (level and sideways < c.sideways)
+            if winner is None:
+                why = (f"all {len(entries)} raced candidates dropped" if entries else
+                       "no candidate to race: every neighbour a duplicate or a no-op")
+            else:
+                diff = winner.scores.mean() - scores.mean()
+                why = (f"paired improvement {diff:+.4g} over {c.runs} seeds" if improved else
+                       f"sideways move {sideways + 1}/{c.sideways}: equal to the current on average" if move else
+                       f"best survivor {diff:+.4g} against the current over {c.runs} seeds")
+            self.log.emit({"event": "decision", "iteration": self.iteration, "accepted": move,
+                           "improved": improved, "fsm": None if winner is None else winner.text,
+                           "label": None if winner is None else winner.label,
+                           "slot": None if winner is None else winner.slot,
+                           "mean": None if winner is None else float(winner.scores.mean()),
+                           "current_mean": float(scores.mean()), "budget_used": self.m.budget_used, "reason": why})
+            for item in info:  # losers never become current: keep their scores, not their traces
+                if not (move and item["fsm"] == winner.text):
+                    self.store.prune(item["fsm"])
+            idle = 0 if entries else idle + 1
+            if idle >= IDLE_LIMIT:
+                self.reason = f"no candidate to race in {IDLE_LIMIT} iterations"
+                return
+            if move:
+                self.store.prune(emit_fsm(current, with_id=False))
+                current, scores = winner.fsm, self._rebaseline(winner) if improved else winner.scores
+                traces = self.m.traces(winner.text, self.seeds)
+                self.accepted += improved
+                sideways = 0 if improved else sideways + 1
+                if scores.mean() > self.best[1].mean():
+                    self.best = (current, scores)
+            stale = 0 if improved else stale + 1
+            if c.patience and stale >= c.patience:
+                if not c.restart:
+                    self.reason = f"no improvement in {c.patience} iterations"
+                    return
+                if self.m.budget_used + c.runs > c.budget:
+                    self.reason = "budget"
+                    return
+                self.store.prune(emit_fsm(current, with_id=False))
+                current = self._perturb(self.best[0], np.random.default_rng([c.seed, self.iteration, 1]))
+                entry = _Entry(current, emit_fsm(current, with_id=False), "perturbed best", "restart")
+                self._measure([entry], c.runs, "restart")
+                scores = entry.scores
+                traces = self.m.traces(entry.text, self.seeds)
+                self.log.emit({"event": "restart", "iteration": self.iteration, "fsm": entry.text,
+                               "mean": float(scores.mean())})
+                stale = sideways = 0
+
+    def _perturb(self, fsm: FSM, rng: np.random.Generator, moves: int = 3) -> FSM:
+        """A restart point: `moves` random mutations of the best FSM."""
+        ctx = MutationContext(max_states=self.c.max_states)
+        for _ in range(moves):
+            found = neighbourhood(fsm, rng, 1, mix=self.c.mix, context=ctx)
+            if found:
+                fsm = found[0].fsm
+        return fsm
+
+    def _finish(self, reason: str) -> SearchResult:
+        """Score the start and the best on the test seeds; log `end` (or `paused`, which a resume drops)."""
+        c = self.c
+        tests: dict[str, float | None] = {"start": None, "best": None}
+        events = []
+        if c.test_runs:
+            seeds = fresh_seeds(c.test_runs)
+            if set(seeds) & self.used_seeds:  # impossible unless 63-bit seeds collide; never report such a score
+                raise PfsmError("a test seed equals a search seed; choose another --seed")
+            for which, (fsm, _) in (("start", self.start), ("best", self.best)):
+                text = emit_fsm(fsm, with_id=False)
+                s = self.m.scores([(text, seeds)], test=True)[0]
+                tests[which] = float(s.mean())
+                events.append({"fsm": text, "which": which, "scores": s.tolist(), "mean": float(s.mean())})
+        result = SearchResult(
+            best_fsm=emit_fsm(self.best[0]), best_mean=float(self.best[1].mean()), best_test_mean=tests["best"],
+            start_fsm=emit_fsm(self.start[0]), start_mean=float(self.start[1].mean()),
+            start_test_mean=tests["start"], budget_used=self.m.budget_used, test_runs_used=self.m.test_used,
+            iterations=self.iteration, accepted=self.accepted, reason=reason, estimator=c.estimator)
+        if reason == "time limit":
+            self.log.emit({"event": "paused", "tests": events, **dataclasses.asdict(result)})
+        else:
+            for e in events:
+                self.log.emit({"event": "test", **e})
+            self.log.emit({"event": "end", **dataclasses.asdict(result)})
+        return result
 
 
 def search(config: SearchConfig, out_dir: str | Path, *, executor: Executor | None = None,
-           on_event: Callable[[dict], None] | None = None) -> SearchResult:
-    """Run (or resume, if `out_dir` holds a log of the same configuration) a local search."""
-    from sim import derive_seeds
+           on_event: Callable[[dict], None] | None = None, time_limit: float | None = None) -> SearchResult:
+    """Run (or resume, if `out_dir` holds a log of the same configuration) a local search.
 
+    `time_limit` (seconds) stops the search between races with reason "time limit"; the start and
+    the best so far are scored on the test seeds, and `search` on the same directory continues.
+    """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     if (out / "events.jsonl").exists() and read_config(out) != config:
         raise PfsmError(f"{out}: holds a search with another configuration; use another --out or --resume it")
     log = EventLog(out / "events.jsonl", on_event)
+    deadline = None if time_limit is None else time.monotonic() + time_limit
+    state = _Search(config, out, log, executor, deadline)
     try:
-        return _search(config, out, log, executor, derive_seeds(config.seed, config.runs))
+        return state.run()
+    except _Paused:
+        raise PfsmError("--time-limit reached before the start was measured; nothing to report yet "
+                        "(resume to continue)") from None
     finally:
+        state.store.close()
         log.close()
-
-
-def _search(config: SearchConfig, out: Path, log: EventLog, executor: Executor | None,
-            seeds: Sequence[int]) -> SearchResult:
-    c = config
-    measurer = _Measurer(c, RunStore(out / "runs", c.mission, c.steps, c.robots), executor, list(seeds))
-    log.emit({"event": "start", "version": LOG_VERSION, "config": c.to_dict(), "seeds": list(seeds)})
-
-    def measure(fsm: FSM, iteration: int, role: str, label: str = "", charge: bool = True) -> TraceSet:
-        text = emit_fsm(fsm, with_id=False)
-        traces, cost = measurer.measure(text, charge)
-        log.emit({"event": "measure", "iteration": iteration, "role": role, "fsm": text, "label": label,
-                  "scores": traces.scores.tolist(), "mean": traces.mean_score,
-                  "charged_runs": cost, "budget_used": measurer.budget_used})
-        return traces
-
-    start = parse_fsm(c.initial, max_states=c.max_states) if c.initial else \
-        random_design(np.random.default_rng([c.seed, 0]), c.max_states)
-    current = dataclasses.replace(start, id=None)
-    current_traces = measure(current, 0, "initial")
-    best, best_traces = current, current_traces
-    iteration = accepted = stale = 0
-    reason = "budget"
-    while True:
-        if measurer.budget_used + c.runs > c.budget:
-            reason = "budget"
-            break
-        iteration += 1
-        rng = np.random.default_rng([c.seed, iteration])
-        ctx = MutationContext(max_states=c.max_states, activity=transition_activity(current_traces))
-        variants = neighbourhood(current, rng, c.neighbours, mix=c.mix, context=ctx)
-        if not variants:
-            reason = "empty neighbourhood"
-            break
-        order, info = _rank(c, current, current_traces, variants, rng)
-        if c.estimator == "oracle":  # experiments only: measure everything, off budget, rank by truth
-            truth = [measure(v.fsm, iteration, "oracle", v.label, charge=False).mean_score for v in variants]
-            order = sorted(range(len(variants)), key=lambda i: (-truth[i], i))
-        log.emit({"event": "neighbourhood", "iteration": iteration, "ranker": c.estimator, "rank_by": c.rank_by,
-                  "candidates": info, "order": order})
-        k = len(variants) if c.estimator == "all" else c.top_k
-        k = min(k, len(order), (c.budget - measurer.budget_used) // c.runs)
-        measured = [(i, measure(variants[i].fsm, iteration, "candidate", variants[i].label)) for i in order[:k]]
-        i_best, t_best = max(measured, key=lambda m: (m[1].mean_score, -order.index(m[0])))
-        improved = t_best.mean_score > current_traces.mean_score
-        log.emit({"event": "decision", "iteration": iteration, "accepted": improved,
-                  "fsm": emit_fsm(variants[i_best].fsm), "label": variants[i_best].label,
-                  "mean": t_best.mean_score, "current_mean": current_traces.mean_score,
-                  "budget_used": measurer.budget_used,
-                  "reason": (f"measured {t_best.mean_score:.4g} > current {current_traces.mean_score:.4g}"
-                             if improved else
-                             f"best of {k} measured {t_best.mean_score:.4g} <= current "
-                             f"{current_traces.mean_score:.4g}")})
-        if improved:
-            current, current_traces = variants[i_best].fsm, t_best
-            accepted += 1
-            stale = 0
-            if current_traces.mean_score > best_traces.mean_score:
-                best, best_traces = current, current_traces
-        else:
-            stale += 1
-        if c.patience and stale >= c.patience:
-            if not c.restart:
-                reason = f"no improvement in {c.patience} iterations"
-                break
-            if measurer.budget_used + c.runs > c.budget:
-                reason = "budget"
-                break
-            current = _perturb(best, np.random.default_rng([c.seed, iteration, 1]), c)
-            current_traces = measure(current, iteration, "restart", "perturbed best")
-            log.emit({"event": "restart", "iteration": iteration, "fsm": emit_fsm(current),
-                      "mean": current_traces.mean_score})
-            stale = 0
-    result = SearchResult(emit_fsm(best), best_traces.mean_score, measurer.budget_used, iteration, accepted,
-                          reason, c.estimator)
-    log.emit({"event": "end", **dataclasses.asdict(result)})
-    return result
-
-
-def _perturb(fsm: FSM, rng: np.random.Generator, c: SearchConfig, moves: int = 3) -> FSM:
-    """A restart point: `moves` random mutations of the best FSM."""
-    for _ in range(moves):
-        found = neighbourhood(fsm, rng, 1, mix=c.mix, context=MutationContext(max_states=c.max_states))
-        if found:
-            fsm = found[0].fsm
-    return fsm

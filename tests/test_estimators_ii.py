@@ -274,8 +274,8 @@ def test_memory_bit():
 # Ranking by the lower confidence bound, end to end
 
 
-TINY = dict(mission="aggregation", budget=12, top_k=2, neighbours=5, runs=3, steps=60, robots=6, seed=5,
-            rank_by="lcb")
+TINY = dict(mission="aggregation", budget=30, top_k=2, neighbours=5, runs=3, steps=60, robots=6, seed=5,
+            rank_by="lcb", population=3, test_runs=0)
 
 
 @pytest.mark.parametrize("name", ["model", "mis", "wdr", "dwis"])
@@ -288,10 +288,15 @@ def test_search_ranks_by_the_lower_bound(tmp_path, name):
     log = [json.loads(line) for line in (tmp_path / "events.jsonl").read_text().splitlines()]
     hoods = [e for e in log if e["event"] == "neighbourhood"]
     assert hoods
-    for e in hoods:
-        lows = [c["interval"][0] for c in e["candidates"]]
-        assert all(c["interval"][0] <= c["interval"][1] for c in e["candidates"])
-        assert [lows[i] for i in e["order"]] == sorted(lows, reverse=True)
+    ranked = 0
+    for e in hoods:  # the visible candidates raced are the first by the lower bound of their predicted gain
+        cands = e["candidates"]
+        visible = [i for i, c in enumerate(cands) if c["evidence"] == "visible"]
+        raced = [i for i, slot in zip(e["chosen"], e["slots"], strict=True) if slot == "visible"]
+        by_lower = sorted(visible, key=lambda i: (-cands[i]["lower"], -cands[i]["delta"], i))
+        assert raced == by_lower[: len(raced)]
+        ranked += len(raced)
+    assert ranked
 
 
 def test_cli_search_rank_by_lcb(tmp_path, capsys):

@@ -11,19 +11,31 @@ import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
+import numpy as np
 import pytest
 
-from optimizer.search import SearchConfig, read_config, search
+from optimizer.racing import paired_worse_p, race_stages
+from optimizer.search import TEST_MASTER, EventLog, SearchConfig, _Entry, _Search, fresh_seeds, read_config, search
+from sim import derive_seeds
 from sim.errors import PfsmError
 
-# Tiny but real: the simulator runs 6 robots for 60 steps, 3 runs per FSM.
-SMALL = dict(mission="aggregation", budget=15, top_k=2, neighbours=6, runs=3, steps=60, robots=6, seed=5,
-             estimator="dwis")
+# State 2 is never entered (its only way in is a white-floor transition from state 1, which nobody enters):
+# changes confined to state 2 (or 1) are no-ops on every seed.
+NOOP_RICH = ("--nstates 3 --s0 0 --rwm0 20 --n0 1 --n0x0 1 --c0x0 5 --p0x0 0 --s1 1 --n1 1 --n1x0 1 --c1x0 2 "
+             "--p1x0 0.5 --s2 2 --n2 1 --n2x0 0 --c2x0 5 --p2x0 0.5")
+
+# Tiny but real: the simulator runs 6 robots for 60 steps, 4 seeds per FSM, races of 2 then 4 seeds.
+SMALL = dict(mission="aggregation", budget=40, top_k=2, neighbours=6, runs=4, steps=60, robots=6, seed=5,
+             estimator="dwis", population=4, test_runs=3, patience=0)
 PFSM = [sys.executable, "-m", "optimizer.cli"]
 
 
 def events(out: Path) -> list[dict]:
     return [json.loads(line) for line in (out / "events.jsonl").read_text().splitlines()]
+
+
+def score_lines(out: Path) -> list[dict]:
+    return [json.loads(line) for line in (out / "scores.jsonl").read_text().splitlines()]
 
 
 def _wait_for_measurements(out: Path, count: int, proc: subprocess.Popen, timeout: float = 300) -> None:
@@ -37,32 +49,112 @@ def _wait_for_measurements(out: Path, count: int, proc: subprocess.Popen, timeou
         time.sleep(0.05)
 
 
-def test_budget_is_respected_exactly_and_acceptance_is_monotone(tmp_path):
+def test_budget_is_exact_with_racing_and_acceptance_needs_every_seed(tmp_path):
     config = SearchConfig(**SMALL)
     result = search(config, tmp_path)
     log = events(tmp_path)
-    charged = sum(e["charged_runs"] for e in log if e["event"] == "measure")
-    assert charged == result.budget_used <= config.budget
-    assert result.budget_used > config.budget - config.runs  # stopped only when no FSM fits any more
-    run_files = list((tmp_path / "runs").rglob("*.npz"))
-    measured = {e["fsm"] for e in log if e["event"] == "measure"}
-    assert len(run_files) == len(measured) * config.runs
-    current = log[1]["mean"]
+    epochs = {0: log[0]["seeds"], **{e["epoch"]: e["seeds"] for e in log if e["event"] == "baseline"}}
+    assert len(epochs) > 1  # the population winner and every improvement were measured again on fresh seeds
+    search_seeds = {seed for seeds in epochs.values() for seed in seeds}
+    measured = {(e["fsm"], seed) for e in log if e["event"] == "measure" for seed in epochs[e["epoch"]][: e["runs"]]}
+    simulated = [r for r in score_lines(tmp_path) if r["seed"] in search_seeds]
+    # every run charged is a run simulated once, and the budget counts exactly those
+    assert result.budget_used == len(measured) == len(simulated) == len({(r["key"], r["seed"]) for r in simulated})
+    assert config.budget - config.runs < result.budget_used <= config.budget
+    assert any(e["event"] == "drop" for e in log)  # racing dropped someone: the budget bought more candidates
+    assert all(e["runs"] < config.runs for e in log if e["event"] == "drop")
+    full = {(e["iteration"], e["fsm"]): e for e in log if e["event"] == "measure" and e["runs"] == config.runs}
+    current = None
     for e in log:
+        if e["event"] == "baseline":
+            current = e["mean"]
         if e["event"] == "decision":
             assert e["current_mean"] == current
-            if e["accepted"]:
-                assert e["mean"] > current
-                current = e["mean"]
-            else:
-                assert e["mean"] <= current
-    assert result.best_mean == max(e["mean"] for e in log if e["event"] == "measure")
+            if e["accepted"]:  # never on fewer than --runs seeds, and never worse
+                assert (e["iteration"], e["fsm"]) in full
+                assert e["mean"] > current if e["improved"] else e["mean"] == current
+                current = e["mean"]  # until a baseline event measures it again
     assert log[-1]["event"] == "end" and log[-1]["best_fsm"] == result.best_fsm
-    # every simulated candidate was ranked: its prediction is in the neighbourhood event before it
-    ranked = {c["fsm"]: c for e in log if e["event"] == "neighbourhood" for c in e["candidates"]}
-    for e in log:
-        if e["event"] == "measure" and e["role"] == "candidate":
-            assert "prediction" in ranked[e["fsm"]]
+    # only the current FSM keeps its traces on disk (of the seeds of its last epochs)
+    kept = {p.parent for p in (tmp_path / "runs").rglob("*.npz")}
+    assert len(kept) == 1
+
+
+def test_racing_drops_a_candidate_worse_on_every_seed_early(tmp_path):
+    """A scripted race: the bad candidate goes after the first stage, the good one runs to the end."""
+    config = SearchConfig(**{**SMALL, "runs": 10})
+    state = _Search(config, tmp_path, EventLog(tmp_path / "events.jsonl"), None, None)
+    state.seeds = list(range(10))
+    truth = {"good": np.arange(10.0) + 1.0, "bad": np.arange(10.0) - 3.0 + 0.1 * (np.arange(10) % 2)}
+
+    class Scripted:
+        runs: set = set()
+
+        @property
+        def budget_used(self):
+            return len(self.runs)
+
+        def scores(self, requests, charge=True):
+            self.runs |= {(text, seed) for text, seeds in requests for seed in seeds}
+            return [truth[text][: len(seeds)] for text, seeds in requests]
+
+    state.m = Scripted()
+    entries = [_Entry(None, name, name, "visible") for name in ("bad", "good")]
+    survivors = state._race(entries, "candidate", np.arange(10.0))
+    assert [e.text for e in survivors] == ["good"]
+    assert entries[0].dropped and len(entries[0].scores) == 2  # after the first stage of 2 seeds
+    assert state.m.budget_used == 2 + 10
+    assert race_stages(10, 2) == [2, 5, 10] and race_stages(30, 2) == [2, 5, 13, 30] and race_stages(10, 0) == [10]
+    assert paired_worse_p([1, 2, 3], [1, 2, 3]) == 1.0 and paired_worse_p([0, 0], [1, 1]) == 0.0
+    assert paired_worse_p([5, 9], [1, 2]) > 0.5
+
+
+def test_no_op_and_duplicate_candidates_are_never_simulated(tmp_path):
+    config = SearchConfig(**{**SMALL, "budget": 60, "neighbours": 12, "initial": NOOP_RICH})
+    search(config, tmp_path)
+    log = events(tmp_path)
+    skipped = {(e["iteration"], c["fsm"]) for e in log if e["event"] == "neighbourhood" for c in e["candidates"]
+               if c["evidence"] in ("noop", "duplicate")}
+    assert any(it == 1 for it, _ in skipped)  # the start has unvisited states: some mutations only touch them
+    raced = [(e["iteration"], e["fsm"]) for e in log if e["event"] == "measure" and e["runs"] == 2]
+    assert raced and not skipped & set(raced)  # never simulated in the iteration that found it a no-op
+    assert len({fsm for _, fsm in raced}) == len(raced)  # no FSM raced twice
+
+
+def test_test_seeds_never_overlap_search_seeds(tmp_path):
+    test = set(fresh_seeds(30))
+    assert len(test) == 30
+    for seed in range(200):
+        assert not test & set(derive_seeds(seed, 30))
+    with pytest.raises(PfsmError, match="reserved"):
+        SearchConfig(seed=TEST_MASTER)
+    result = search(SearchConfig(**SMALL), tmp_path)
+    log = events(tmp_path)
+    tested = [r for r in score_lines(tmp_path) if r["seed"] in test]
+    assert len(tested) == result.test_runs_used == 2 * SMALL["test_runs"] or result.best_fsm == result.start_fsm
+    search_seeds = {s for e in log if e["event"] in ("start", "baseline") for s in e["seeds"]}
+    assert not {r["seed"] for r in tested} & search_seeds
+    tests = {e["which"]: e["mean"] for e in log if e["event"] == "test"}
+    assert tests == {"start": result.start_test_mean, "best": result.best_test_mean}
+    assert log[-1]["best_test_mean"] == result.best_test_mean
+
+
+def test_a_random_start_in_foraging_leaves_the_zero_plateau(tmp_path):
+    """From the stop FSM (every score 0), sideways moves and restarts find a foraging design."""
+    config = SearchConfig(mission="foraging", budget=150, runs=3, steps=400, robots=20, neighbours=10, seed=2,
+                          initial="--nstates 1 --s0 1", patience=4, test_runs=0)
+    result = search(config, tmp_path)
+    assert result.start_mean == 0.0 < result.best_mean
+
+
+def test_time_limit_pauses_and_resume_finishes_the_same_search(tmp_path):
+    config = SearchConfig(**SMALL)
+    whole = search(config, tmp_path / "whole")
+    paused = search(config, tmp_path / "paused", time_limit=1e-9)
+    assert paused.reason == "time limit" and events(tmp_path / "paused")[-1]["event"] == "paused"
+    resumed = search(config, tmp_path / "paused")
+    assert resumed == whole
+    assert events(tmp_path / "paused") == events(tmp_path / "whole")
 
 
 def test_same_seed_same_search_serial_equals_parallel(tmp_path):
@@ -76,7 +168,7 @@ def test_same_seed_same_search_serial_equals_parallel(tmp_path):
 
 def test_dask_cluster_gives_the_same_search(tmp_path):
     distributed = pytest.importorskip("distributed")
-    config = SearchConfig(**{**SMALL, "budget": 9})
+    config = SearchConfig(**{**SMALL, "budget": 20})
     serial = search(config, tmp_path / "serial")
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cl, \
             distributed.Client(cl) as client:
@@ -86,37 +178,50 @@ def test_dask_cluster_gives_the_same_search(tmp_path):
 
 @pytest.mark.parametrize("ranker", ["random", "all", "oracle"])
 def test_baseline_rankers(tmp_path, ranker):
-    config = SearchConfig(**{**SMALL, "estimator": ranker, "budget": 12, "neighbours": 3})
+    config = SearchConfig(**{**SMALL, "estimator": ranker, "budget": 24, "neighbours": 3})
     result = search(config, tmp_path)
     log = events(tmp_path)
-    candidates = [e for e in log if e["event"] == "measure" and e["role"] == "candidate"]
-    if ranker == "all":  # the whole neighbourhood of iteration 1 is simulated
-        assert len([e for e in candidates if e["iteration"] == 1]) == 3
-    if ranker == "oracle":  # everything measured, only the top-k charged
-        assert any(e["role"] == "oracle" for e in log if e["event"] == "measure")
+    hood = next(e for e in log if e["event"] == "neighbourhood")
+    if ranker == "all":  # every open candidate of the neighbourhood is raced
+        assert len(hood["chosen"]) == sum(c["evidence"] not in ("noop", "duplicate") for c in hood["candidates"])
+    if ranker == "oracle":  # everything measured off budget, ranked by the truth
+        assert all("truth" in hood["candidates"][i] for i in hood["chosen"])
     assert result.budget_used <= config.budget
 
 
-def test_resume_after_a_crash_gives_the_same_result(tmp_path):
-    args = ["search", "--mission", "aggregation", "--budget", "18", "--top-k", "2", "--neighbours", "6", "--runs",
-            "3", "--steps", "60", "--robots", "6", "--seed", "11", "--json"]
+def _wait_for_a_race(out: Path, proc: subprocess.Popen, timeout: float = 300) -> None:
+    """Block until a candidate's race has logged its first stage (and not yet its last)."""
+    log = out / "events.jsonl"
+    deadline = time.time() + timeout
+    while True:
+        lines = log.read_text().splitlines() if log.exists() else []
+        if lines and '"role": "candidate"' in lines[-1] and '"runs": 2,' in lines[-1]:
+            return
+        if proc.poll() is not None or time.time() > deadline:
+            proc.kill()
+            pytest.fail(f"the search logged no race in progress (exit code {proc.poll()})")
+        time.sleep(0.01)
+
+
+def test_resume_after_a_sigkill_mid_race_gives_the_same_result_and_log(tmp_path):
+    args = ["search", "--mission", "aggregation", "--budget", "40", "--top-k", "2", "--neighbours", "6", "--runs",
+            "4", "--steps", "60", "--robots", "6", "--seed", "11", "--population", "4", "--test-runs", "3", "--json"]
     whole = subprocess.run([*PFSM, *args, "--out", str(tmp_path / "whole")], capture_output=True, text=True)
     assert whole.returncode == 0, whole.stderr
     expected = json.loads(whole.stdout)
 
     out = tmp_path / "crashed"
     proc = subprocess.Popen([*PFSM, *args, "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    _wait_for_measurements(out, 3, proc)  # then kill it hard
+    _wait_for_a_race(out, proc)  # then kill it hard, mid-race
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     assert '"end"' not in (out / "events.jsonl").read_text()
-    done_before = len(list((out / "runs").rglob("*.npz")))
-    assert done_before >= 9
+    assert len(score_lines(out)) >= 8  # the population's runs at least are on disk
 
     resumed = subprocess.run([*PFSM, "search", "--resume", str(out), "--json"], capture_output=True, text=True)
     assert resumed.returncode == 0, resumed.stderr
     got = json.loads(resumed.stdout)
-    for key in ("best_fsm", "best_mean", "budget_used", "iterations", "accepted", "reason"):
+    for key in ("best_fsm", "best_mean", "best_test_mean", "budget_used", "iterations", "accepted", "reason"):
         assert got[key] == expected[key]
     assert events(out) == events(tmp_path / "whole")  # the log reads as if nothing happened
 
@@ -135,12 +240,16 @@ def test_ctrl_c_stops_cleanly_with_a_resume_hint(tmp_path):
 
 
 def test_bad_configurations():
-    with pytest.raises(PfsmError, match="--budget 5 is smaller than --runs 30"):
+    with pytest.raises(PfsmError, match="--budget 5 is smaller than --runs 10"):
         SearchConfig(budget=5)
     with pytest.raises(PfsmError, match="--top-k must be at least 1"):
         SearchConfig(top_k=0)
     with pytest.raises(PfsmError, match="unknown operator mix"):
         SearchConfig(mix="nope")
+    with pytest.raises(PfsmError, match="--race-alpha"):
+        SearchConfig(race_alpha=1.5)
+    with pytest.raises(PfsmError, match="--invisible-ranker 'nope'"):
+        SearchConfig(invisible_ranker="nope")
     with pytest.raises(PfsmError, match="--rank-by"):
         SearchConfig(rank_by="best")
     with pytest.raises(PfsmError, match="unknown search option"):
@@ -154,14 +263,15 @@ def test_bad_configurations():
 
 
 def test_another_configuration_in_the_same_directory_is_refused(tmp_path):
-    search(SearchConfig(**{**SMALL, "budget": 3}), tmp_path)
+    search(SearchConfig(**{**SMALL, "budget": 4, "test_runs": 0}), tmp_path)
     with pytest.raises(PfsmError, match="holds a search with another configuration"):
-        search(SearchConfig(**{**SMALL, "budget": 6}), tmp_path)
+        search(SearchConfig(**{**SMALL, "budget": 8}), tmp_path)
 
 
 def test_cli_summary_and_toml_config(tmp_path):
     toml = tmp_path / "search.toml"
-    toml.write_text('mission = "aggregation"\nbudget = 6\nruns = 3\nsteps = 60\nrobots = 6\nneighbours = 4\n')
+    toml.write_text('mission = "aggregation"\nbudget = 6\nruns = 3\nsteps = 60\nrobots = 6\nneighbours = 4\n'
+                    'population = 2\ntest_runs = 2\n')
     env = {**os.environ, "COLUMNS": "200"}
     done = subprocess.run([*PFSM, "search", "--config", str(toml), "--seed", "3", "--out", str(tmp_path / "o"),
                            "--json"], capture_output=True, text=True, env=env)

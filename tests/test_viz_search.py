@@ -18,14 +18,29 @@ from tests.rrd_reader import load_rrd
 from tests.test_viz import FSM3, hand_trace
 from viz import SearchRecorder, close_recording, open_recording
 
-# Tiny but real: one acceptance, then a restart (patience 1), then the budget runs out.
-SMALL = dict(mission="aggregation", budget=21, top_k=2, neighbours=6, runs=3, steps=60, robots=6, seed=7,
-             estimator="dwis", patience=1, restart=True)
+# Tiny but real: a population start (with drops), sideways moves, two restarts (patience 1), an
+# improvement, a no-move, complete measurements of visible candidates, test scores; then the budget ends.
+SMALL = dict(mission="aggregation", budget=42, top_k=2, neighbours=6, runs=3, steps=60, robots=6, seed=2,
+             estimator="dwis", patience=1, restart=True, population=3, test_runs=2)
 FSM = "--nstates 2 --s0 0 --rwm0 5 --n0 1 --n0x0 0 --c0x0 5 --p0x0 0.25 --s1 1 --n1 1 --n1x0 0 --c1x0 5 --p1x0 0.1"
 
 
 def events(out: Path) -> list[dict]:
     return [json.loads(line) for line in (out / "events.jsonl").read_text().splitlines()]
+
+
+def scatter_of(log: list[dict]) -> list[tuple[float, float]]:
+    """(predicted gain, measured gain) of each visible candidate measured on all seeds, from the log alone:
+    the gain measured against the current mean that iteration's decision reports."""
+    runs = log[0]["config"]["runs"]
+    current = {e["iteration"]: e["current_mean"] for e in log if e["event"] == "decision"}
+    points, gains = [], {}
+    for e in log:
+        if e["event"] == "neighbourhood":
+            gains = {c["fsm"]: c["delta"] for c in e["candidates"] if c["evidence"] == "visible"}
+        elif e["event"] == "measure" and e["role"] == "candidate" and e["runs"] == runs and e["fsm"] in gains:
+            points.append((gains[e["fsm"]], e["mean"] - current[e["iteration"]]))
+    return points
 
 
 def test_search_recording_reads_back_and_does_not_change_the_search(tmp_path):
@@ -37,8 +52,15 @@ def test_search_recording_reads_back_and_does_not_change_the_search(tmp_path):
     close_recording(rec)
     assert recorded == plain and events(tmp_path / "rec") == events(tmp_path / "plain")
     log = events(tmp_path / "rec")
+    kinds = [e["event"] for e in log]
     decisions = [e for e in log if e["event"] == "decision"]
+    moves = [e for e in decisions if e["accepted"]]
     restarts = [e for e in log if e["event"] == "restart"]
+    # the configuration covers what the recorder shows (a change of SMALL or of the search must keep it so)
+    assert "population" in kinds and "drop" in kinds and restarts and kinds.count("test") == 2
+    assert recorded.accepted >= 1 and any(not e["improved"] for e in moves) and len(moves) < len(decisions)
+    expected = scatter_of(log)
+    assert len(expected) >= 2
 
     rrd = load_rrd(tmp_path / "search.rrd")
     assert rrd.recording_ids == [rec.get_recording_id()] and rrd.blueprints >= 1
@@ -47,77 +69,128 @@ def test_search_recording_reads_back_and_does_not_change_the_search(tmp_path):
     assert best.columns["Scalars:scalars"][-1] == [recorded.best_mean]
     assert best.times["simulations"] == sorted(best.times["simulations"])
     assert best.times["simulations"][-1] == recorded.budget_used
-    # estimate vs measured: one point per simulated candidate, and the diagonal
-    candidates = [e for e in log if e["event"] == "measure" and e["role"] == "candidate"]
+    # predicted vs measured gain: one point per visible candidate measured on all seeds, and the diagonal
     points = rrd["search/estimate_vs_measured/plot/points"].columns["Points2D:positions"][-1]
-    assert len(points) == len(candidates) == rrd["search/estimate_error"].rows["simulations"]
-    predictions = {c["fsm"]: c["prediction"] for e in log if e["event"] == "neighbourhood" for c in e["candidates"]}
-    assert np.allclose(points, [(predictions[e["fsm"]], e["mean"]) for e in candidates])
+    assert np.allclose(points, expected)
+    errors = np.ravel(rrd["search/estimate_error"].columns["Scalars:scalars"])
+    assert np.allclose(errors, [p - m for p, m in expected])
+    complete = [e for e in log if e["event"] == "measure" and e["role"] == "candidate" and e["runs"] == config.runs]
+    candidates = np.ravel(rrd["search/scores/candidates"].columns["Scalars:scalars"]).tolist()
+    assert candidates == [e["mean"] for e in complete]
     assert rrd["search/estimate_vs_measured/plot"].static["Transform3D:scale"] == [[1.0, -1.0, 1.0]]
-    assert rrd["search/neighbourhood/predictions"].rows["iteration"] == recorded.iterations
-    # the decision log says which mutation was accepted and why
+    # the neighbourhood chart: the visible candidates' predicted gains, largest first, once per iteration
+    bars = rrd["search/neighbourhood/predictions"]
+    assert bars.rows["iteration"] == recorded.iterations == kinds.count("neighbourhood")
+    for values, e in zip(bars.columns["BarChart:values"], [e for e in log if e["event"] == "neighbourhood"],
+                         strict=True):
+        gains = sorted((c["delta"] for c in e["candidates"] if c["evidence"] == "visible"), reverse=True)
+        assert np.ravel(values[0]["buffer"]).tolist() == gains
+    # the decision log says which mutation was accepted and why; drops, restarts, tests, end
     texts = [t[0] for t in rrd["search/log"].columns["TextLog:text"]]
     accepted = [t for t in texts if "ACCEPTED" in t]
-    assert len(accepted) == recorded.accepted
-    assert all(e["label"] in t and e["reason"] in t for e, t in zip([e for e in decisions if e["accepted"]],
-                                                                    accepted, strict=True))
-    assert sum("rejected" in t for t in texts) == len(decisions) - recorded.accepted
+    assert len(accepted) == len(moves)
+    assert all(e["label"] in t and e["reason"] in t for e, t in zip(moves, accepted, strict=True))
+    assert sum(": no move" in t for t in texts) == len(decisions) - len(moves)
+    assert sum(": dropped '" in t for t in texts) == kinds.count("drop")
     assert sum("restart from a perturbed best" in t for t in texts) == len(restarts)
+    assert sum(t.startswith("test: the") for t in texts) == 2
     assert "search ended" in texts[-1]
-    # one replayed run per current FSM (initial, accepted, restart), on its own timeline, first seed
-    currents = [e for e in log if (e["event"] == "measure" and e["role"] == "initial")
-                or (e["event"] == "decision" and e["accepted"]) or e["event"] == "restart"]
-    assert len(recorder.replays) == len(currents) == 1 + recorded.accepted + len(restarts)
-    measured = {e["fsm"]: e["scores"] for e in log if e["event"] == "measure"}
+    result = rrd["search/result"].columns["TextDocument:text"][-1][0]
+    assert f"| best | {recorded.best_mean:.6g} | {recorded.best_test_mean:.6g} |" in result
+    assert f"| start | {recorded.start_mean:.6g} | {recorded.start_test_mean:.6g} |" in result
+    # one replayed run per current FSM (population winner, moves, restarts), on its own timeline, first seed
+    currents = [e for e in log if e["event"] == "population" or (e["event"] == "decision" and e["accepted"])
+                or e["event"] == "restart"]
+    assert len(recorder.replays) == len(currents) == 1 + len(moves) + len(restarts)
+    latest: dict[str, float] = {}  # an FSM's score on the first seed of the epoch it was last measured in
+    replayed = []  # ... when it became current: what its replay must reproduce
+    for e in log:
+        if e["event"] == "measure":
+            latest[e["fsm"]] = e["scores"][0]
+        if any(e is c for c in currents):
+            replayed.append(latest[e["fsm"]])
     for k, (event, run) in enumerate(zip(currents, recorder.replays, strict=True)):
         robots = rrd[f"search/accepted/{k}/arena/robots"]
         assert robots.rows == {f"accepted_{k}_step": config.steps, f"accepted_{k}_time": config.steps,
                                "replay_step": config.steps}
         assert np.array_equal(np.array(robots.columns["Points2D:class_ids"]), run.trace.state.T)
-        text = event["fsm"].split(" ", 2)[2] if event["fsm"].startswith("--fsm-config") else event["fsm"]
-        assert run.score == measured[text][0]  # poses recorded, same run as the search's first seed
+        assert run.score == replayed[k]  # poses recorded, the same run as the search's on that seed
     done = subprocess.run([sys.executable, "-m", "rerun", "rrd", "verify", str(tmp_path / "search.rrd")],
                           capture_output=True, text=True, timeout=60)
     assert done.returncode == 0, done.stderr
 
 
+CONFIG = {"mission": "foraging", "budget": 30, "runs": 3, "top_k": 3, "neighbours": 6, "estimator": "dwis",
+          "rank_by": "ei", "invisible_slots": 1, "invisible_ranker": "random", "race_first": 2, "race_alpha": 0.1,
+          "population": 2, "sideways": 3, "seed": 0, "patience": 1, "restart": True, "initial": None,
+          "test_runs": 2}
+
+
 def test_recorder_on_scripted_events_logs_decisions_scatter_and_replays(tmp_path):
-    """Every event kind, deterministic: an acceptance, a rejection, a restart (fake simulator)."""
+    """Every event kind, deterministic (fake simulator): a population start with a drop, a race with a drop,
+    an improvement, a sideways move, an iteration with nothing visible and no survivor, a restart above the
+    best (which stays the best), test scores, the end."""
     T, R = hand_trace().steps, hand_trace().robots
-    fsm = {k: FSM3.replace("--rwm0 5", f"--rwm0 {k}") for k in (6, 7, 8, 9, 10)}
+    fsm = {k: FSM3.replace("--rwm0 5", f"--rwm0 {k}") for k in range(4, 14)}
     calls = []
 
     def fake_simulate(text, mission, seed, *, steps, robots, record_poses):
         calls.append((text, mission, seed, steps, robots, record_poses))
         return hand_trace(seed=len(calls))
 
-    def cand(k: int, prediction: float) -> dict:
-        return {"fsm": fsm[k], "label": f"m{k}", "prediction": prediction, "ess": 10.0 * k}
+    def cand(k: int, evidence: str, delta: float | None = None, ess: float | None = None) -> dict:
+        out = {"fsm": fsm[k], "label": f"m{k}", "evidence": evidence}
+        if delta is not None:
+            out.update(prediction=2.0 + delta, delta=delta, p_improve=0.5, expected_gain=max(delta, 0.0),
+                       lower=delta - 1.0, ess=ess)
+        return out
 
-    def measure(it: int, role: str, k: int | None, mean: float, used: int) -> dict:
+    def measure(it: int, role: str, k: int | None, mean: float, runs: int, used: int, slot: str = "") -> dict:
         return {"event": "measure", "iteration": it, "role": role, "fsm": FSM3 if k is None else fsm[k],
-                "label": "" if k is None else f"m{k}", "scores": [mean] * 3, "mean": mean, "charged_runs": 3,
-                "budget_used": used}
+                "label": "random design 0" if k is None else f"m{k}", "slot": slot or role, "scores": [mean] * runs,
+                "mean": mean, "runs": runs, "new_runs": runs if runs < 3 else 1, "budget_used": used}
+
+    def drop(it: int, k: int, runs: int, mean: float, slot: str) -> dict:
+        return {"event": "drop", "iteration": it, "fsm": fsm[k], "label": f"m{k}", "slot": slot, "runs": runs,
+                "p": 0.01, "mean": mean, "reason": "paired t-test: worse than the current (p = 0.01 < 0.1)"}
+
+    def decision(it: int, k: int | None, mean: float | None, current: float, used: int, improved: bool,
+                 accepted: bool, reason: str) -> dict:
+        return {"event": "decision", "iteration": it, "accepted": accepted, "improved": improved,
+                "fsm": None if k is None else fsm[k], "label": None if k is None else f"m{k}",
+                "slot": None if k is None else "visible", "mean": mean, "current_mean": current,
+                "budget_used": used, "reason": reason}
 
     script = [
-        {"event": "start", "version": 1, "seeds": [11, 12, 13],
-         "config": {"mission": "foraging", "steps": T, "robots": R, "seed": 0, "budget": 18, "runs": 3, "top_k": 2,
-                    "neighbours": 3, "estimator": "dwis", "rank_by": "estimate", "patience": 1}},
-        measure(0, "initial", None, 2.0, 3),
-        {"event": "neighbourhood", "iteration": 1, "ranker": "dwis", "rank_by": "estimate",
-         "candidates": [cand(6, 2.5), cand(7, 1.0), cand(8, 3.0)], "order": [2, 0, 1]},
-        measure(1, "candidate", 8, 2.8, 6), measure(1, "candidate", 6, 1.5, 9),
-        {"event": "decision", "iteration": 1, "accepted": True, "fsm": fsm[8], "label": "m8", "mean": 2.8,
-         "current_mean": 2.0, "budget_used": 9, "reason": "measured 2.8 > current 2"},
-        {"event": "neighbourhood", "iteration": 2, "ranker": "dwis", "rank_by": "estimate",
-         "candidates": [cand(9, 2.0)], "order": [0]},
-        measure(2, "candidate", 9, 2.1, 12),
-        {"event": "decision", "iteration": 2, "accepted": False, "fsm": fsm[9], "label": "m9", "mean": 2.1,
-         "current_mean": 2.8, "budget_used": 12, "reason": "best of 1 measured 2.1 <= current 2.8"},
-        measure(2, "restart", 10, 1.0, 15),
-        {"event": "restart", "iteration": 2, "fsm": fsm[10], "mean": 1.0},
-        {"event": "end", "best_fsm": fsm[8], "best_mean": 2.8, "budget_used": 15, "iterations": 2, "accepted": 1,
-         "reason": "budget", "estimator": "dwis"},
+        {"event": "start", "version": 2, "seeds": [11, 12, 13], "config": {**CONFIG, "steps": T, "robots": R}},
+        measure(0, "population", None, 2.0, 2, 4), measure(0, "population", 4, 1.0, 2, 4),
+        drop(0, 4, 2, 1.0, "population"), measure(0, "population", None, 2.0, 3, 5),
+        {"event": "population", "size": 2, "fsm": FSM3, "label": "random design 0", "scores": [2.0] * 3,
+         "mean": 2.0, "budget_used": 5},
+        {"event": "neighbourhood", "iteration": 1, "ranker": "dwis", "rank_by": "ei",
+         "candidates": [cand(6, "visible", 0.5, 60.0), cand(7, "visible", -1.0, 70.0), cand(8, "visible", 1.0, 80.0),
+                        cand(5, "duplicate"), cand(4, "noop"), cand(9, "invisible"), cand(10, "flat", 0.0, 5.0)],
+         "chosen": [2, 0, 5], "slots": ["visible", "visible", "invisible"]},
+        measure(1, "candidate", 8, 2.5, 2, 11, "visible"), measure(1, "candidate", 6, 1.0, 2, 11, "visible"),
+        measure(1, "candidate", 9, 0.5, 2, 11, "invisible"), drop(1, 9, 2, 0.5, "invisible"),
+        measure(1, "candidate", 8, 2.8, 3, 13, "visible"), measure(1, "candidate", 6, 1.5, 3, 13, "visible"),
+        decision(1, 8, 2.8, 2.0, 13, True, True, "paired improvement +0.8 over 3 seeds"),
+        {"event": "neighbourhood", "iteration": 2, "ranker": "dwis", "rank_by": "ei",
+         "candidates": [cand(9, "visible", -0.2), cand(10, "flat", 0.0, 5.0)], "chosen": [0, 1],
+         "slots": ["visible", "invisible"]},
+        measure(2, "candidate", 9, 2.9, 2, 17, "visible"), measure(2, "candidate", 10, 2.7, 2, 17, "invisible"),
+        measure(2, "candidate", 9, 2.8, 3, 19, "visible"), measure(2, "candidate", 10, 2.8, 3, 19, "invisible"),
+        decision(2, 9, 2.8, 2.8, 19, False, True, "sideways move 1/3: equal to the current on average"),
+        {"event": "neighbourhood", "iteration": 3, "ranker": "dwis", "rank_by": "ei",
+         "candidates": [cand(8, "duplicate"), cand(11, "invisible")], "chosen": [1], "slots": ["invisible"]},
+        measure(3, "candidate", 11, 1.0, 2, 21, "invisible"), drop(3, 11, 2, 1.0, "invisible"),
+        decision(3, None, None, 2.8, 21, False, False, "all 1 raced candidates dropped"),
+        measure(3, "restart", 12, 3.5, 3, 24), {"event": "restart", "iteration": 3, "fsm": fsm[12], "mean": 3.5},
+        {"event": "test", "fsm": FSM3, "which": "start", "scores": [1.0, 2.0], "mean": 1.5},
+        {"event": "test", "fsm": fsm[8], "which": "best", "scores": [2.0, 2.5], "mean": 2.25},
+        {"event": "end", "best_fsm": fsm[8], "best_mean": 2.8, "best_test_mean": 2.25, "start_fsm": FSM3,
+         "start_mean": 2.0, "start_test_mean": 1.5, "budget_used": 24, "test_runs_used": 4, "iterations": 3,
+         "accepted": 1, "reason": "budget", "estimator": "dwis"},
     ]
     rec = open_recording(tmp_path / "s.rrd")
     recorder = SearchRecorder(rec, simulate=fake_simulate)
@@ -125,37 +198,96 @@ def test_recorder_on_scripted_events_logs_decisions_scatter_and_replays(tmp_path
         recorder(event)
     close_recording(rec)
 
-    assert calls == [(f, "foraging", 11, T, R, True) for f in (FSM3, fsm[8], fsm[10])]  # first seed, with poses
+    currents = (FSM3, fsm[8], fsm[9], fsm[12])  # population winner, improvement, sideways move, restart
+    assert calls == [(f, "foraging", 11, T, R, True) for f in currents]  # first seed, with poses
     rrd = load_rrd(tmp_path / "s.rrd")
-    assert rrd.blueprints == 4  # the first layout, then one more tab after each replay
-    for k in range(3):
+    assert rrd.blueprints == 5  # the first layout, then one more tab after each replay
+    for k in range(4):
         assert rrd[f"search/accepted/{k}/arena/robots"].rows == {f"accepted_{k}_step": T, f"accepted_{k}_time": T,
                                                                  "replay_step": T}
         assert rrd[f"search/accepted/{k}/fsm"].rows[f"accepted_{k}_step"] == T
+    # the scatter: visible candidates on all seeds only (not a race's first stage, a drop, or a flat/invisible one)
     points = rrd["search/estimate_vs_measured/plot/points"]
-    assert np.allclose(points.columns["Points2D:positions"][-1], [[3.0, 2.8], [2.5, 1.5], [2.0, 2.1]])
+    assert np.allclose(points.columns["Points2D:positions"][-1], [[1.0, 0.8], [0.5, -0.5], [-0.2, 0.0]])
     assert points.times["iteration"] == [1, 1, 2]
     colours = points.columns["Points2D:colors"][-1]
     assert colours[0] == colours[1] != colours[2]  # the latest iteration is highlighted
     assert np.ravel(rrd["search/estimate_error"].columns["Scalars:scalars"]).tolist() == \
-        pytest.approx([0.2, 1.0, -0.1])
+        pytest.approx([0.2, 1.0, -0.2])
+    assert np.ravel(rrd["search/scores/predictions"].columns["Scalars:scalars"]).tolist() == \
+        pytest.approx([3.0, 2.5, 2.6])  # current mean + predicted gain
+    assert np.ravel(rrd["search/scores/candidates"].columns["Scalars:scalars"]).tolist() == [2.8, 1.5, 2.8, 2.8]
+    # the neighbourhood: visible predicted gains, largest first (empty when nothing is visible)
     bars = rrd["search/neighbourhood/predictions"]
-    assert bars.times["iteration"] == [1, 2]
-    assert np.ravel(bars.columns["BarChart:values"][0][0]["buffer"]).tolist() == [3.0, 2.5, 1.0]  # rank order
+    assert bars.times["iteration"] == [1, 2, 3]
+    assert [np.ravel(v[0]["buffer"]).tolist() for v in bars.columns["BarChart:values"]] == [[1.0, 0.5, -1.0], [-0.2],
+                                                                                           []]
+    ess = rrd["search/neighbourhood/ess"]  # in the same order; none in iteration 2 (an ESS missing)
+    assert ess.times["iteration"] == [1, 3]
+    assert np.ravel(ess.columns["BarChart:values"][0][0]["buffer"]).tolist() == [80.0, 60.0, 70.0]
+    # current and best: a restart above the best is not the best (the search says so too)
     current, best = rrd["search/scores/current"], rrd["search/scores/best"]
-    assert np.ravel(current.columns["Scalars:scalars"]).tolist() == [2.0, 2.8, 2.8, 1.0]
-    assert np.ravel(best.columns["Scalars:scalars"]).tolist() == [2.0, 2.8, 2.8, 2.8]
-    assert current.times["simulations"] == [3, 9, 12, 15]
+    assert np.ravel(current.columns["Scalars:scalars"]).tolist() == [2.0, 2.8, 2.8, 2.8, 3.5, 3.5]
+    assert np.ravel(best.columns["Scalars:scalars"]).tolist() == [2.0, 2.8, 2.8, 2.8, 2.8, 2.8]
+    assert current.times["simulations"] == [5, 13, 19, 21, 24, 24]
     log = rrd["search/log"]
     texts = [t[0] for t in log.columns["TextLog:text"]]
-    levels = [t[0] for t in log.columns["TextLog:level"]]
-    assert "it 1: ACCEPTED 'm8': measured 2.8 > current 2" in texts
-    assert levels[texts.index("it 1: ACCEPTED 'm8': measured 2.8 > current 2")] == "INFO"
-    rejected = [t for t in texts if t.startswith("it 2: rejected")]
-    assert rejected == ["it 2: rejected (best candidate 'm9'): best of 1 measured 2.1 <= current 2.8"]
-    assert any(t.startswith("it 2: no improvement") for t in texts) and "WARN" in levels
-    assert "m8" in texts[[i for i, t in enumerate(texts) if "neighbours ranked" in t][0]]
-    assert fsm[8] in rrd["search/result"].columns["TextDocument:text"][-1][0]
+    levels = dict(zip(texts, [t[0] for t in log.columns["TextLog:level"]], strict=True))
+    assert levels["it 1: ACCEPTED 'm8' (improvement): paired improvement +0.8 over 3 seeds"] == "INFO"
+    assert "it 2: ACCEPTED 'm9' (sideways): sideways move 1/3: equal to the current on average" in texts
+    assert [t for t in texts if ": no move" in t] == ["it 3: no move: all 1 raced candidates dropped"]
+    assert "start: 'random design 0' won the race among 2 random designs (mean 2 over 3 seeds)" in texts
+    dropped = [t for t in texts if ": dropped '" in t]
+    assert [t.split(" after")[0] for t in dropped] == [
+        "it 0: dropped 'm4' [population]", "it 1: dropped 'm9' [invisible]", "it 3: dropped 'm11' [invisible]"]
+    assert all("paired t-test" in t for t in dropped)
+    assert "it 1: measured candidate 'm8' [visible]: mean 2.5 over 2/3 seeds (11 runs used)" in texts
+    neighbourhood = [t for t in texts if t.startswith("it 1: 7 neighbours")][0]
+    assert "3 visible, 1 duplicate, 1 noop, 1 invisible, 1 flat" in neighbourhood
+    assert "raced: 'm8' [visible], 'm6' [visible], 'm9' [invisible]" in neighbourhood
+    assert [levels[t] for t in texts if t.startswith("it 3: no improvement")] == ["WARN"]
+    assert "test: the start FSM scores 1.5 on 2 fresh seeds" in texts
+    assert "test: the best FSM scores 2.25 on 2 fresh seeds" in texts
+    assert texts[-1].startswith("search ended (budget): best 2.8 on the search seeds, 2.25 on fresh test seeds")
+    result = rrd["search/result"].columns["TextDocument:text"][-1][0]
+    assert fsm[8] in result and "| best | 2.8 | 2.25 |" in result and "| start | 2 | 1.5 |" in result
+
+
+def test_recorder_on_an_initial_fsm_an_oracle_and_a_pause(tmp_path):
+    """The other start (--initial), the oracle's off-budget truths, and a --time-limit pause."""
+    T, R = hand_trace().steps, hand_trace().robots
+    other = FSM3.replace("--rwm0 5", "--rwm0 6")
+    runs = []
+    script = [
+        {"event": "start", "version": 2, "seeds": [21, 22, 23],
+         "config": {**CONFIG, "estimator": "oracle", "initial": FSM3, "steps": T, "robots": R}},
+        {"event": "measure", "iteration": 0, "role": "initial", "fsm": FSM3, "label": "initial", "slot": "initial",
+         "scores": [1.0, 2.0, 3.0], "mean": 2.0, "runs": 3, "new_runs": 3, "budget_used": 3},
+        {"event": "neighbourhood", "iteration": 1, "ranker": "oracle", "rank_by": "ei", "chosen": [0],
+         "slots": ["oracle"], "candidates": [{"fsm": other, "label": "m6", "evidence": "invisible", "truth": 2.5},
+                                             {"fsm": FSM3, "label": "m5", "evidence": "visible", "truth": 1.5}]},
+        {"event": "paused", "tests": [{"fsm": FSM3, "which": "start", "scores": [1.0, 1.0], "mean": 1.0},
+                                      {"fsm": FSM3, "which": "best", "scores": [1.0, 1.0], "mean": 1.0}],
+         "best_fsm": FSM3, "best_mean": 2.0, "best_test_mean": 1.0, "start_fsm": FSM3, "start_mean": 2.0,
+         "start_test_mean": 1.0, "budget_used": 3, "test_runs_used": 2, "iterations": 1, "accepted": 0,
+         "reason": "time limit", "estimator": "oracle"},
+    ]
+    rec = open_recording(tmp_path / "s.rrd")
+    recorder = SearchRecorder(rec, simulate=lambda *a, **k: runs.append(a) or hand_trace())
+    for event in script:
+        recorder(event)
+    close_recording(rec)
+    assert runs == [(FSM3, "foraging", 21)]  # the initial FSM, replayed
+    rrd = load_rrd(tmp_path / "s.rrd")
+    assert np.ravel(rrd["search/scores/oracle"].columns["Scalars:scalars"]).tolist() == [2.5, 1.5]
+    assert np.ravel(rrd["search/scores/current"].columns["Scalars:scalars"]).tolist() == [2.0, 2.0]
+    texts = [t[0] for t in rrd["search/log"].columns["TextLog:text"]]
+    assert "start: the given initial FSM" in texts[0]
+    assert "raced: 'm6' [oracle]" in texts[-4]
+    assert texts[-3:-1] == ["test: the start FSM scores 1 on 2 fresh seeds",
+                            "test: the best FSM scores 1 on 2 fresh seeds"]
+    assert texts[-1].startswith("paused by the time limit after 3 runs")
+    assert "paused by the time limit" in rrd["search/result"].columns["TextDocument:text"][-1][0]
 
 
 def test_a_failing_recorder_warns_once_and_the_search_goes_on(tmp_path):
@@ -179,7 +311,8 @@ def invoke(*args: str) -> dict:
 
 def test_cli_search_gives_the_same_result_with_and_without_rrd(tmp_path):
     options = ["search", "--mission", "aggregation", "--budget", "9", "--top-k", "2", "--neighbours", "4",
-               "--runs", "3", "--steps", "40", "--robots", "5", "--seed", "3", "--json"]
+               "--runs", "3", "--steps", "40", "--robots", "5", "--seed", "3", "--population", "3",
+               "--test-runs", "2", "--json"]
     plain = invoke(*options, "--out", str(tmp_path / "plain"))
     recorded = invoke(*options, "--out", str(tmp_path / "rec"), "--rrd", str(tmp_path / "s.rrd"))
     assert {**plain, "out": None} == {**recorded, "out": None}

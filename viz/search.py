@@ -2,21 +2,34 @@
 
 Timelines: `simulations` (runs charged to the budget so far) and `iteration`. Entity paths:
 
-    search/scores/{current,best}        Scalars: measured mean of the current and of the best FSM
-    search/scores/{candidates,predictions,oracle}  points: each simulated candidate's measured mean and its estimate
-    search/estimate_vs_measured/plot    Points2D (estimate, measured) of every simulated candidate so far,
-                                        the diagonal and axes (a 2-D view; mirror transform so +y is up)
-    search/neighbourhood/predictions    BarChart: the neighbourhood's predictions in rank order
-    search/neighbourhood/ess            BarChart: their effective sample sizes (when the estimator gives them)
-    search/estimate_error               Scalars: estimate - measured, per simulated candidate
-    search/log                          TextLog: start, rankings, measurements, decisions and why, restarts, end
+    search/scores/{current,best}        Scalars: measured mean (search seeds) of the current and of the best FSM
+    search/scores/candidates            points: each raced candidate's mean once measured on all `runs` seeds
+                                        (a race's partial stages and its drops are in the log only)
+    search/scores/predictions           points: current mean + the estimator's predicted gain, for each such
+                                        candidate the estimator could see (evidence "visible")
+    search/scores/oracle                points: the true mean of every candidate the oracle ranker measured
+    search/estimate_vs_measured/plot    Points2D (predicted gain, measured gain) over the current, per visible
+                                        candidate measured on all seeds; the diagonal and axes (a 2-D view;
+                                        mirror transform so +y is up)
+    search/neighbourhood/predictions    BarChart: the visible candidates' predicted gains, largest first
+                                        (empty in an iteration without visible candidates)
+    search/neighbourhood/ess            BarChart: their effective sample sizes, same order (when all are given)
+    search/estimate_error               Scalars: predicted gain - measured gain, per point of the scatter
+    search/log                          TextLog: start, the population race, evidence and the raced slots,
+                                        measurements, drops, decisions (ACCEPTED / no move) and why, restarts,
+                                        test scores, end or pause
     search/current                      TextDocument: the current FSM
-    search/accepted/<k>/...             one replayed run of the k-th current FSM (0: the initial one), as
-                                        `record_run` logs it, on its own timelines accepted_<k>_step / _time
-                                        and on `replay_step`, shared by all replays (pick it to play any tab)
+    search/result                       TextDocument: best and start FSM, mean on the search seeds next to the
+                                        mean on fresh test seeds (the gap is the selection bias); at the end
+                                        or at a --time-limit pause
+    search/accepted/<k>/...             one replayed run of the k-th current FSM (0: the start, i.e. the
+                                        initial FSM or the winner of the population race), as `record_run`
+                                        logs it, on its own timelines accepted_<k>_step / _time and on
+                                        `replay_step`, shared by all replays (pick it to play any tab)
 
-The replays simulate the FSM once more with `record_poses=True` on the search's first seed, in this
-process: one extra run per accepted FSM, never fed back to the search.
+A current FSM is the start, each move (an improvement or a sideways move to an equal mean) and each
+restart. The replays simulate the FSM once more with `record_poses=True` on the search's first seed,
+in this process: one extra run per current FSM, never fed back to the search.
 """
 
 from __future__ import annotations
@@ -38,6 +51,10 @@ Simulate = Callable[..., Any]  # sim.simulate's signature: (fsm, mission, seed, 
 _OLD, _NEW = (110, 150, 200), (255, 140, 0)
 
 
+def _fmt(x: float | None) -> str:
+    return "-" if x is None else f"{x:.6g}"
+
+
 def _canon(fsm_text: str) -> str:
     """FSM text without a leading `--fsm-config ID`, single-spaced (events log both forms)."""
     tokens = fsm_text.split()
@@ -49,7 +66,7 @@ def _canon(fsm_text: str) -> str:
 class SearchRecorder:
     """Callable event listener that records a search; chain it with other listeners.
 
-    `replay_accepted` re-simulates each new current FSM (initial, accepted, restart) once with poses
+    `replay_accepted` re-simulates each new current FSM (start, move, restart) once with poses
     and logs that run; `simulate` replaces `sim.simulate` (tests). With `strict=False` (the CLI's
     choice) an error in the recorder is reported once as a warning and recording stops, so a
     visualisation problem never kills a long search.
@@ -65,8 +82,9 @@ class SearchRecorder:
         self.budget_used = 0
         self.current_mean: float | None = None
         self.best_mean: float | None = None
-        self.predictions: dict[str, tuple[float, str]] = {}
-        self.points: list[tuple[float, float, int, str]] = []  # (estimate, measured, iteration, label)
+        self.gains: dict[str, float] = {}  # canonical FSM text -> predicted gain, this iteration's visible ones
+        self.points: list[tuple[float, float, int, str]] = []  # (predicted gain, measured gain, iteration, label)
+        self.tests: dict[str, float] = {}  # "start" / "best" -> mean on the fresh test seeds
         self.accepted: list[tuple[str, str]] = []  # (entity prefix, tab name) of the replayed runs
         self.replays: list[Any] = []  # the replayed RunResults, oldest first
         self.failed = False
@@ -105,15 +123,18 @@ class SearchRecorder:
         if self.best_mean is not None:
             self.rec.log(f"{self.root}/scores/best", rr.Scalars(self.best_mean))
 
-    def _set_current(self, fsm_text: str, mean: float, title: str) -> None:
+    def _set_current(self, fsm_text: str, mean: float, title: str, *, may_be_best: bool = True) -> None:
+        """A new current FSM; it is the best only if the search would say so (a restart never is)."""
         import rerun as rr
 
         self.current_mean = mean
-        self.best_mean = mean if self.best_mean is None else max(self.best_mean, mean)
+        if self.best_mean is None or (may_be_best and mean > self.best_mean):
+            self.best_mean = mean
         self._scores()
         self.rec.log(f"{self.root}/current", rr.TextDocument(
             f"**{title}** (iteration {self.iteration}, {self.budget_used} simulations): measured mean "
-            f"**{mean:.6g}**\n\n`{fsm_text}`", media_type="text/markdown"))
+            f"**{mean:.6g}** on the {self.config.get('runs', '?')} search seeds\n\n`{fsm_text}`",
+            media_type="text/markdown"))
         if self.replay_accepted:
             self._replay(fsm_text, title)
 
@@ -149,92 +170,156 @@ class SearchRecorder:
         self.rec.log(f"{self.root}/scores/candidates",
                      rr.SeriesPoints(names=["candidate (measured)"], colors=[_OLD], marker_sizes=[3.0]), static=True)
         self.rec.log(f"{self.root}/scores/predictions",
-                     rr.SeriesPoints(names=["candidate (estimate)"], colors=[(200, 200, 200)], markers=["cross"],
-                                     marker_sizes=[3.0]), static=True)
+                     rr.SeriesPoints(names=["candidate (current + predicted gain)"], colors=[(200, 200, 200)],
+                                     markers=["cross"], marker_sizes=[3.0]), static=True)
         self.rec.log(f"{self.root}/scores/oracle",
-                     rr.SeriesPoints(names=["oracle (measured, off budget)"], colors=[(120, 120, 120)],
+                     rr.SeriesPoints(names=["oracle (true mean, off budget)"], colors=[(120, 120, 120)],
                                      marker_sizes=[2.0]), static=True)
         self.rec.log(f"{self.root}/scores/current", rr.SeriesLines(names=["current"], colors=[(44, 160, 44)]),
                      static=True)
         self.rec.log(f"{self.root}/scores/best", rr.SeriesLines(names=["best"], colors=[(214, 39, 40)]), static=True)
         self.rec.log(f"{self.root}/estimate_vs_measured/plot", rr.Transform3D(scale=(1.0, -1.0, 1.0)), static=True)
+        start = ("the given initial FSM" if c.get("initial") else
+                 f"the winner of a race among {c.get('population')} random designs")
+        race = (f"raced from {c.get('race_first')} seeds (paired test, alpha {c.get('race_alpha')})"
+                if c.get("race_first") else "no racing")
         self._log(f"search started: mission {c.get('mission')}, ranker {c.get('estimator')} "
-                  f"(rank by {c.get('rank_by')}), budget {c.get('budget')} runs, {c.get('runs')} runs per FSM, "
-                  f"top-k {c.get('top_k')}, {c.get('neighbours')} neighbours, seed {c.get('seed')}")
+                  f"(rank by {c.get('rank_by')}, {c.get('invisible_slots')} invisible slot(s) ranked by "
+                  f"{c.get('invisible_ranker')}), budget {c.get('budget')} runs, {c.get('runs')} seeds per FSM, "
+                  f"top-k {c.get('top_k')} {race}, {c.get('neighbours')} neighbours, start: {start}, "
+                  f"{c.get('test_runs')} test seeds, seed {c.get('seed')}")
 
     def _on_measure(self, event: dict[str, Any]) -> None:
         import rerun as rr
 
         self.iteration, self.budget_used = event["iteration"], event["budget_used"]
         role, mean, label = event["role"], float(event["mean"]), event.get("label", "")
-        self._log(f"it {self.iteration}: measured {role} {label!r}: mean {mean:.6g} over {len(event['scores'])} "
-                  f"runs ({event['charged_runs']} charged, {self.budget_used} used)", "DEBUG")
+        runs = int(event.get("runs", len(event["scores"])))
+        total = int(self.config.get("runs", runs))
+        slot = f" [{event['slot']}]" if event.get("slot") and event["slot"] != role else ""
+        self._log(f"it {self.iteration}: measured {role} {label!r}{slot}: mean {mean:.6g} over {runs}/{total} "
+                  f"seeds ({self.budget_used} runs used)", "DEBUG")
         self._time()
         if role == "initial":
             self._set_current(event["fsm"], mean, "initial")
-        elif role == "oracle":
-            self.rec.log(f"{self.root}/scores/oracle", rr.Scalars(mean))
-        elif role == "candidate":
+        elif role == "candidate" and runs == total:  # a race's partial stages are in the log only
             self.rec.log(f"{self.root}/scores/candidates", rr.Scalars(mean))
-            found = self.predictions.get(_canon(event["fsm"]))
-            if found is not None:
-                estimate = found[0]
-                self.rec.log(f"{self.root}/scores/predictions", rr.Scalars(estimate))
-                self.rec.log(f"{self.root}/estimate_error", rr.Scalars(estimate - mean))
-                self.points.append((estimate, mean, self.iteration, label))
+            gain = self.gains.get(_canon(event["fsm"]))
+            if gain is not None and self.current_mean is not None:
+                measured = mean - self.current_mean
+                self.rec.log(f"{self.root}/scores/predictions", rr.Scalars(self.current_mean + gain))
+                self.rec.log(f"{self.root}/estimate_error", rr.Scalars(gain - measured))
+                self.points.append((gain, measured, self.iteration, label))
                 self._scatter()
+
+    def _on_population(self, event: dict[str, Any]) -> None:
+        self.budget_used = event["budget_used"]
+        self._log(f"start: {event['label']!r} won the race among {event['size']} random designs "
+                  f"(mean {event['mean']:.6g} over {len(event['scores'])} seeds)")
+        self._set_current(event["fsm"], float(event["mean"]), "start (population winner)")
+
+    def _on_baseline(self, event: dict[str, Any]) -> None:
+        self.budget_used = event["budget_used"]
+        self._log(f"new current measured again on fresh seeds (epoch {event['epoch']}): mean {event['mean']:.6g} "
+                  f"(it scored {event['selected_mean']:.6g} on the seeds that selected it)")
+        self.current_mean = float(event["mean"])
+        self.seeds = list(event["seeds"])  # later replays run on the seeds candidates are now raced on
+        self._scores()
+
+    def _on_drop(self, event: dict[str, Any]) -> None:
+        self.iteration = event["iteration"]
+        slot = f" [{event['slot']}]" if event.get("slot") else ""
+        self._log(f"it {self.iteration}: dropped {event['label']!r}{slot} after {event['runs']} seeds "
+                  f"(mean {event['mean']:.6g}): {event['reason']}", "DEBUG")
 
     def _on_neighbourhood(self, event: dict[str, Any]) -> None:
         import rerun as rr
 
         self.iteration = event["iteration"]
-        candidates, order = event["candidates"], event["order"]
-        self.predictions = {_canon(c["fsm"]): (float(c["prediction"]), c.get("label", ""))
-                            for c in candidates if c.get("prediction") is not None}
+        candidates, chosen = event["candidates"], event["chosen"]
+        visible = [c for c in candidates if c.get("evidence") == "visible" and c.get("delta") is not None]
+        # the scatter compares predictions the search ranked by; a "flat" candidate's delta is no evidence
+        self.gains = {_canon(c["fsm"]): float(c["delta"]) for c in visible}
         self._time()
-        top = order[: int(self.config.get("top_k", 3))]
-        if self.predictions:
-            ranked = np.array([candidates[i].get("prediction", np.nan) for i in order], dtype=np.float64)
-            self.rec.log(f"{self.root}/neighbourhood/predictions", rr.BarChart(ranked, color=_NEW))
-            ess = [candidates[i].get("ess") for i in order]
-            if all(e is not None for e in ess):
-                self.rec.log(f"{self.root}/neighbourhood/ess", rr.BarChart(np.array(ess, dtype=np.float64)))
-            best = ", ".join(f"{candidates[i]['label']!r} ({candidates[i]['prediction']:.4g})" for i in top)
-        else:
-            best = ", ".join(repr(candidates[i]["label"]) for i in top)
-        self._log(f"it {self.iteration}: {len(candidates)} neighbours ranked by {event['ranker']}"
-                  f" ({event.get('rank_by', 'estimate')}); first: {best}")
+        ranked = sorted(visible, key=lambda c: -float(c["delta"]))
+        self.rec.log(f"{self.root}/neighbourhood/predictions",
+                     rr.BarChart(np.array([c["delta"] for c in ranked], dtype=np.float64), color=_NEW))
+        ess = [c.get("ess") for c in ranked]
+        if all(e is not None for e in ess):  # empty too when nothing is visible
+            self.rec.log(f"{self.root}/neighbourhood/ess", rr.BarChart(np.array(ess, dtype=np.float64)))
+        for c in candidates:  # the oracle ranker measured every open candidate, off budget
+            if c.get("truth") is not None:
+                self.rec.log(f"{self.root}/scores/oracle", rr.Scalars(float(c["truth"])))
+        kinds: dict[str, int] = {}
+        for c in candidates:
+            kinds[c.get("evidence", "?")] = kinds.get(c.get("evidence", "?"), 0) + 1
+        picked = ", ".join(f"{candidates[i]['label']!r} [{slot}]"
+                           for i, slot in zip(chosen, event["slots"], strict=True))
+        counts = ", ".join(f"{n} {k}" for k, n in kinds.items())
+        self._log(f"it {self.iteration}: {len(candidates)} neighbours ({counts}) ranked by {event['ranker']} "
+                  f"({event.get('rank_by')}); raced: {picked or 'none'}")
 
     def _on_decision(self, event: dict[str, Any]) -> None:
         self.iteration, self.budget_used = event["iteration"], event["budget_used"]
         if event["accepted"]:
-            self._log(f"it {self.iteration}: ACCEPTED {event['label']!r}: {event['reason']}", "INFO")
-            self._set_current(event["fsm"], float(event["mean"]), f"it {self.iteration}: {event['label']}")
+            how = "improvement" if event.get("improved") else "sideways"
+            self._log(f"it {self.iteration}: ACCEPTED {event['label']!r} ({how}): {event['reason']}", "INFO")
+            self._set_current(event["fsm"], float(event["mean"]),
+                              f"it {self.iteration}: {event['label']}" + ("" if event.get("improved") else
+                                                                          " (sideways)"))
         else:
-            self._log(f"it {self.iteration}: rejected (best candidate {event['label']!r}): {event['reason']}", "DEBUG")
+            best = "" if event.get("label") is None else f" (best survivor {event['label']!r})"
+            self._log(f"it {self.iteration}: no move{best}: {event['reason']}", "DEBUG")
             self._scores()
 
     def _on_restart(self, event: dict[str, Any]) -> None:
         self.iteration = event["iteration"]
         self._log(f"it {self.iteration}: no improvement for {self.config.get('patience')} iterations; restart "
                   f"from a perturbed best (measured {event['mean']:.6g})", "WARN")
-        self._set_current(event["fsm"], float(event["mean"]), f"it {self.iteration}: restart")
+        self._set_current(event["fsm"], float(event["mean"]), f"it {self.iteration}: restart", may_be_best=False)
+
+    def _on_test(self, event: dict[str, Any]) -> None:
+        self.tests[event["which"]] = float(event["mean"])
+        self._log(f"test: the {event['which']} FSM scores {event['mean']:.6g} on {len(event['scores'])} fresh seeds")
+
+    def _on_paused(self, event: dict[str, Any]) -> None:
+        self.budget_used = event["budget_used"]
+        for test in event.get("tests", []):
+            self._on_test(test)
+        self._log(f"paused by the time limit after {event['budget_used']} runs: best {event['best_mean']:.6g} on "
+                  f"the search seeds, {_fmt(event['best_test_mean'])} on fresh test seeds; resume to continue", "WARN")
+        self._scores()
+        self._result(event, "paused by the time limit; resume to continue")
 
     def _on_end(self, event: dict[str, Any]) -> None:
+        self.budget_used = event["budget_used"]
+        self._log(f"search ended ({event['reason']}): best {event['best_mean']:.6g} on the search seeds, "
+                  f"{_fmt(event['best_test_mean'])} on fresh test seeds; {event['iterations']} iterations, "
+                  f"{event['accepted']} improvements, {event['budget_used']} runs "
+                  f"(+{event.get('test_runs_used', 0)} test runs)")
+        self._scores()
+        self._result(event, f"stopped: {event['reason']}")
+
+    def _result(self, event: dict[str, Any], status: str) -> None:
+        """The best and the start: mean on the search seeds next to the mean on fresh test seeds."""
         import rerun as rr
 
-        self.budget_used = event["budget_used"]
-        self._log(f"search ended ({event['reason']}): best measured mean {event['best_mean']:.6g}, "
-                  f"{event['iterations']} iterations, {event['accepted']} accepted, {event['budget_used']} runs")
+        c = self.config
+        self._time()
         self.rec.log(f"{self.root}/result", rr.TextDocument(
-            f"**best FSM** (measured mean **{event['best_mean']:.6g}**; stopped: {event['reason']})\n\n"
-            f"`{event['best_fsm']}`", media_type="text/markdown"))
+            f"**best FSM** ({status}; {event['iterations']} iterations, {event['accepted']} improvements, "
+            f"{event['budget_used']} runs + {event.get('test_runs_used', 0)} test runs)\n\n"
+            f"| | {c.get('runs', '?')} search seeds | {c.get('test_runs', '?')} fresh test seeds |\n|---|---|---|\n"
+            f"| best | {event['best_mean']:.6g} | {_fmt(event['best_test_mean'])} |\n"
+            f"| start | {event['start_mean']:.6g} | {_fmt(event['start_test_mean'])} |\n\n"
+            f"The gap between the columns is the selection bias: the search seeds chose the FSM.\n\n"
+            f"best: `{event['best_fsm']}`\n\nstart: `{event['start_fsm']}`", media_type="text/markdown"))
 
     # -- the estimate-vs-measured scatter ---------------------------------------------------------
 
     def _scatter(self) -> None:
-        """All simulated candidates so far as (estimate, measured), this iteration's highlighted,
-        with the diagonal estimate = measured and labelled axes."""
+        """Every point so far as (predicted gain, measured gain) over the current, this iteration's
+        highlighted, with the diagonal predicted = measured and labelled axes."""
         import rerun as rr
 
         path = f"{self.root}/estimate_vs_measured/plot"
@@ -247,7 +332,7 @@ class SearchRecorder:
         self.rec.log(f"{path}/points", rr.Points2D(xy, colors=colours, labels=labels, radii=[-5.0], show_labels=False,
                                                    draw_order=30.0))
         self.rec.log(f"{path}/diagonal", rr.LineStrips2D([[(lo, lo), (hi, hi)]], radii=[-1.0], colors=[(160, 160, 160)],
-                                                         labels=["estimate = measured"], show_labels=False))
+                                                         labels=["predicted = measured"], show_labels=False))
         ticks = np.linspace(lo + pad, hi - pad, 4)
         span = hi - lo
         self.rec.log(f"{path}/axes", rr.LineStrips2D([[(lo, lo), (hi, lo)], [(lo, lo), (lo, hi)]], radii=[-1.0],
@@ -256,5 +341,5 @@ class SearchRecorder:
         tick_labels = [f"{t:.3g}" for t in ticks] * 2
         self.rec.log(f"{path}/ticks", rr.Points2D(
             tick_xy + [(hi, lo - 0.09 * span), (lo, hi + 0.05 * span)],
-            labels=tick_labels + ["estimate →", "measured ↑"], radii=[-1.0], colors=[(220, 220, 220)],
+            labels=tick_labels + ["predicted gain →", "measured gain ↑"], radii=[-1.0], colors=[(220, 220, 220)],
             show_labels=True))

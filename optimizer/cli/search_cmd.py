@@ -10,7 +10,17 @@ from pathlib import Path
 from typing import Annotated, Any
 
 import typer
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    ProgressColumn,
+    Task,
+    TextColumn,
+    TimeElapsedColumn,
+    TimeRemainingColumn,
+)
+from rich.text import Text
 
 from optimizer.cli._common import console, err_console, parse_key_value, print_json
 from optimizer.cli._viz import SEARCH_APPLICATION_ID, ConnectOption, RrdOption, SpawnOption, chain, cli_recording
@@ -46,38 +56,69 @@ def make_executor(workers: int, scheduler: str | None):
         yield None
 
 
+class _RunsPerSecond(ProgressColumn):
+    """Simulation runs per second (rich's own estimate over the last samples)."""
+
+    def render(self, task: Task) -> Text:
+        return Text("-- runs/s" if task.speed is None else f"{task.speed:.2f} runs/s", style="progress.data.speed")
+
+
 class _LiveProgress:
-    """Budget bar and a status line (iteration, best score, last acceptance) fed by the search's events."""
+    """Budget bar (runs/s, ETA) and a status line (iteration, current and best score, last move) fed by events."""
 
     def __init__(self, progress: Progress, budget: int) -> None:
         self.progress = progress
         self.task = progress.add_task("budget", total=budget, status="starting")
-        self.iteration, self.best, self.last = 0, None, "none yet"
+        self.iteration, self.current, self.best, self.last = 0, None, None, "none yet"
 
     def __call__(self, event: dict[str, Any]) -> None:
         kind = event["event"]
-        if kind == "measure":
-            if event["role"] != "oracle":
-                self.best = event["mean"] if self.best is None else max(self.best, event["mean"])
+        if "budget_used" in event and kind not in ("end", "paused"):
             self.progress.update(self.task, completed=event["budget_used"])
+        if kind == "measure" and event["role"] == "initial":
+            self.current = event["mean"]
+        elif kind in ("population", "restart"):
+            self.current = event["mean"]
         elif kind == "neighbourhood":
             self.iteration = event["iteration"]
         elif kind == "decision" and event["accepted"]:
+            self.current = event["mean"]
             self.last = f"it {event['iteration']}: {event['label']} ({event['mean']:.4g})"
-        best = "-" if self.best is None else f"{self.best:.4g}"
-        self.progress.update(self.task, status=f"iteration {self.iteration} | best {best} | accepted: {self.last}")
+        elif kind == "test":
+            self.last = f"test score of the {event['which']}: {event['mean']:.4g}"
+        if self.current is not None:
+            self.best = self.current if self.best is None else max(self.best, self.current)
+        fmt = lambda x: "-" if x is None else f"{x:.4g}"  # noqa: E731
+        self.progress.update(self.task, status=f"it {self.iteration} | current {fmt(self.current)} | best "
+                                               f"{fmt(self.best)} | {self.last}")
 
 
 def search_command(
     ctx: typer.Context,
     mission: Annotated[str, typer.Option(help="Mission name: aggregation, foraging, shelter.")] = "foraging",
-    budget: Annotated[int, typer.Option(help="Total simulation runs, the initial FSM's included.")] = 300,
+    budget: Annotated[int, typer.Option(help="Simulation runs the search may spend (the test runs are extra).")]
+    = 1000,
     top_k: Annotated[int, typer.Option("--top-k", help="Candidates simulated per iteration.")] = 3,
     neighbours: Annotated[int, typer.Option(help="Neighbourhood size per iteration.")] = 30,
-    runs: Annotated[int, typer.Option(help="Runs per measured FSM (same seeds for all).")] = 30,
+    runs: Annotated[int, typer.Option(help="Seeds an FSM is measured on before it can be accepted (same seeds "
+                                      "for all).")] = 10,
     estimator: Annotated[str, typer.Option(help="Estimator name, or random / all / oracle.")] = "dwis",
-    rank_by: Annotated[str, typer.Option("--rank-by", help="estimate or lcb (lower bootstrap bound).")]
-    = "estimate",
+    rank_by: Annotated[str, typer.Option("--rank-by", help="Visible candidates by predicted gain over the current: "
+                                         "ei (expected gain), p-improve, lcb (lower bound), estimate.")] = "ei",
+    invisible_slots: Annotated[int, typer.Option("--invisible-slots", help="Top-k slots kept for candidates the "
+                                                 "estimator cannot see (behaviour changes, new states).")] = 1,
+    invisible_ranker: Annotated[str, typer.Option("--invisible-ranker", help="random, or an estimator that sees "
+                                                  "them (model).")] = "random",
+    race_first: Annotated[int, typer.Option("--race-first", help="Seeds of a race's first stage (then x2.5 up to "
+                                            "--runs); 0: no racing.")] = 2,
+    race_alpha: Annotated[float, typer.Option("--race-alpha", help="Level of the paired t-test that drops a "
+                                              "raced candidate.")] = 0.1,
+    population: Annotated[int, typer.Option(help="Random designs raced for the start (without --initial).")] = 16,
+    sideways: Annotated[int, typer.Option(help="Most consecutive sideways moves (equal mean) off a plateau.")] = 3,
+    rebaseline: Annotated[bool, typer.Option(help="Measure each new current again on fresh seeds (its selecting "
+                                             "seeds flatter it).")] = True,
+    test_runs: Annotated[int, typer.Option("--test-runs", help="Fresh seeds for the final score of the start and "
+                                           "the best (not in the budget); 0: none.")] = 30,
     seed: Annotated[int, typer.Option(help="Master seed: same seed, same search.")] = 0,
     workers: Annotated[int, typer.Option("--workers", "-j", help="Local worker processes.")] = 1,
     steps: Annotated[int, typer.Option(help="Control steps per run (0.1 s each).")] = 2500,
@@ -88,10 +129,12 @@ def search_command(
     = "all",
     max_states: Annotated[int, typer.Option("--max-states", help="Most states a design may have.")] = 4,
     patience: Annotated[int, typer.Option(help="Stop (or restart) after this many iterations without improvement; "
-                                               "0: never.")] = 0,
-    restart: Annotated[bool, typer.Option(help="Restart from a perturbed best instead of stopping.")] = False,
-    initial: Annotated[str | None, typer.Option(help="Initial FSM (AutoMoDe string); default: a random one.")]
-    = None,
+                                               "0: never.")] = 8,
+    restart: Annotated[bool, typer.Option(help="Restart from a perturbed best instead of stopping.")] = True,
+    initial: Annotated[str | None, typer.Option(help="Initial FSM (AutoMoDe string); default: the winner of a "
+                                                "race among --population random designs.")] = None,
+    time_limit: Annotated[float | None, typer.Option("--time-limit", help="Stop after this many seconds (then "
+                                                     "--resume continues).")] = None,
     out: Annotated[Path | None, typer.Option(help="Run directory (event log, traces); default runs/search-SEED.")]
     = None,
     config: Annotated[Path | None, typer.Option(help="TOML file of options (command-line options win).")] = None,
@@ -117,7 +160,10 @@ def search_command(
         else:
             cfg = SearchConfig.from_dict(options)
         out_dir = out or Path("runs") / f"search-{cfg.mission}-{cfg.seed}"
-    progress = Progress(TextColumn("[bold]budget"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+    if time_limit is not None and time_limit <= 0:
+        raise PfsmError(f"--time-limit must be positive, got {time_limit}")
+    progress = Progress(TextColumn("[bold]budget"), BarColumn(), MofNCompleteColumn(), _RunsPerSecond(),
+                        TextColumn("ETA"), TimeRemainingColumn(), TimeElapsedColumn(),
                         TextColumn("{task.fields[status]}"), console=err_console, transient=as_json)
     try:
         with cli_recording(rrd, spawn, connect, f"pfsm search {cfg.mission} seed {cfg.seed}",
@@ -128,7 +174,7 @@ def search_command(
                 from viz import SearchRecorder
 
                 listener = chain(listener, SearchRecorder(rec, strict=False))
-            result = search(cfg, out_dir, executor=executor, on_event=listener)
+            result = search(cfg, out_dir, executor=executor, on_event=listener, time_limit=time_limit)
     except KeyboardInterrupt:
         err_console.print(f"interrupted: every completed run is saved; resume with: pfsm search --resume {out_dir}",
                           soft_wrap=True, highlight=False)
@@ -137,11 +183,24 @@ def search_command(
     if as_json:
         print_json(summary)
         return
-    console.print(f"[bold]best FSM[/] ({cfg.mission}, measured mean {result.best_mean:.4g} over {cfg.runs} runs):")
+    console.print(f"[bold]best FSM[/] ({cfg.mission}):")
     console.print(result.best_fsm, highlight=False, soft_wrap=True)
-    console.print(f"budget used {result.budget_used}/{cfg.budget} runs, {result.iterations} iterations, "
-                  f"{result.accepted} accepted, ranker {result.estimator}; stopped: {result.reason}; "
-                  f"log in {out_dir}/events.jsonl", highlight=False)
+    console.print(_score_line("best ", result.best_mean, result.best_test_mean, cfg), highlight=False)
+    console.print(_score_line("start", result.start_mean, result.start_test_mean, cfg), highlight=False)
+    console.print(f"budget used {result.budget_used}/{cfg.budget} runs (+{result.test_runs_used} test runs), "
+                  f"{result.iterations} iterations, {result.accepted} improvements, ranker {result.estimator}; "
+                  f"stopped: {result.reason}; log in {out_dir}/events.jsonl", highlight=False)
+    if result.reason == "time limit":
+        console.print(f"continue with: pfsm search --resume {out_dir}", highlight=False)
+
+
+def _score_line(name: str, search_mean: float, test_mean: float | None, cfg: SearchConfig) -> str:
+    """Search-seed mean next to the fresh-seed mean; the gap is the selection bias."""
+    line = f"{name}: {search_mean:.4g} on the {cfg.runs} search seeds"
+    if test_mean is None:
+        return line + " (no test runs)"
+    return line + (f", {test_mean:.4g} on {cfg.test_runs} fresh test seeds "
+                   f"(selection bias {search_mean - test_mean:+.3g})")
 
 
 def register(app: typer.Typer) -> None:
