@@ -35,10 +35,8 @@ from typing import Any
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).parent))  # benchmarks/irace
-
-from optimizer.search import SearchConfig, fresh_seeds, search  # noqa: E402
-from sim import SimJob, run_job  # noqa: E402
+from optimizer.search import SearchConfig, fresh_seeds, search
+from sim import SimJob, run_job
 
 HERE = Path(__file__).parent
 ELITE_947 = ("--nstates 3 --s0 0 --rwm0 15 --n0 4 --n0x0 1 --c0x0 4 --p0x0 9 --w0x0 3.03 --n0x1 1 --c0x1 3 --p0x1 1 "
@@ -142,7 +140,7 @@ def run_arm(scenario: Scenario, arm: str, seed: int, scale: Scale, runs_dir: Pat
     out = runs_dir / scenario.name / arm / f"seed-{seed}"
     started = time.perf_counter()
     if arm == "irace":
-        from irace.run_irace import run_irace
+        from benchmarks.irace.run_irace import run_irace
 
         run_irace(scenario.mission, scenario.budget, seed + 1, out, steps=scale.steps, robots=scale.robots)
     elif not (out / "events.jsonl").exists() or '"event": "end"' not in (out / "events.jsonl").read_text():
@@ -155,7 +153,7 @@ def run_arm(scenario: Scenario, arm: str, seed: int, scale: Scale, runs_dir: Pat
 
 def trajectory_of(arm: str, out: Path) -> list[tuple[int, str]]:
     if arm == "irace":
-        from irace.run_irace import trajectory
+        from benchmarks.irace.run_irace import trajectory
 
         return trajectory(out)
     return search_trajectory(out)
@@ -259,6 +257,7 @@ def main() -> None:
     chosen = [sc for sc in scale.scenarios if not args.scenarios or sc.name in args.scenarios]
     wall: dict[str, float] = {}
     command = " ".join(["benchmarks/search_efficiency.py", *sys.argv[1:]])
+    tests = TestScores(runs_dir / "test_scores.jsonl", scale)
     with ProcessPoolExecutor(args.workers) as pool:
         if not args.report_only:
             for seed in range(max(sc.seeds for sc in chosen)):  # seed by seed: a partial run covers every arm
@@ -268,7 +267,10 @@ def main() -> None:
                             continue
                         out, spent = run_arm(sc, arm, seed, scale, runs_dir, pool)
                         wall[f"{sc.name}/{arm}/{seed}"] = spent
-                        print(f"{sc.name} {arm} seed {seed}: done in {spent:.0f} s ({out})", flush=True)
+                        # test-score its curve now: the report at the end then only reads the cache
+                        scores = curve(trajectory_of(arm, out), checkpoints(sc.budget), sc.mission, tests, pool)
+                        print(f"{sc.name} {arm} seed {seed}: done in {spent:.0f} s ({out}); test curve "
+                              + " ".join("-" if v is None else f"{v:.1f}" for v in scores), flush=True)
         text = report(args.scale, scale, runs_dir, pool, wall, command)
     print(text)
     (HERE / "results" / f"search_efficiency_{args.scale}.txt").write_text(text)

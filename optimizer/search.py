@@ -62,18 +62,19 @@ class SearchConfig:
 
     mission: str = "foraging"
     budget: int = 1000  # simulation runs the search may spend (the test runs at the end are extra)
-    top_k: int = 3
+    top_k: int = 6
     neighbours: int = 30
     runs: int = 10  # seeds an FSM must be measured on to be accepted (the same for every FSM)
     estimator: str = "dwis"  # an estimator name, or a ranker in RANKERS
     estimator_options: dict[str, Any] = field(default_factory=dict)
     rank_by: str = "ei"  # see RANK_BY: expected gain, probability of improvement, lower bound, point delta
-    invisible_slots: int = 1  # of the top-k, kept for candidates the estimator cannot see
+    invisible_slots: int = 3  # of the top-k, kept for candidates the estimator cannot see
     invisible_ranker: str = "random"  # or an estimator that sees behaviour changes, e.g. "model"
     race_first: int = 2  # seeds of a race's first stage (0: no racing, every candidate on all --runs)
-    race_alpha: float = 0.1  # level of the paired test that drops a candidate
-    population: int = 16  # random designs raced for the start when there is no --initial
+    race_alpha: float = 0.5  # level of the paired test that drops a candidate (0.5: as soon as it is behind)
+    population: int = 32  # random designs raced for the start when there is no --initial
     sideways: int = 3  # most consecutive sideways moves (a candidate equal to the current)
+    restart_designs: int = 1  # perturbations of the best raced for a restart point
     rebaseline: bool = True  # measure each new current on fresh seeds: its selecting seeds flatter it
     seed: int = 0
     steps: int = 2500
@@ -86,7 +87,8 @@ class SearchConfig:
     test_runs: int = 30  # fresh seeds for the final score of the start and the best FSM (0: none)
 
     def __post_init__(self) -> None:
-        for name in ("budget", "top_k", "neighbours", "runs", "steps", "robots", "max_states", "population"):
+        for name in ("budget", "top_k", "neighbours", "runs", "steps", "robots", "max_states", "population",
+                     "restart_designs"):
             if getattr(self, name) < 1:
                 raise PfsmError(f"--{name.replace('_', '-')} must be at least 1, got {getattr(self, name)}")
         for name in ("patience", "invisible_slots", "race_first", "sideways", "test_runs"):
@@ -402,7 +404,8 @@ class _Search:
             self.known.add(e.text)
             self.log.emit({"event": "measure", "iteration": self.iteration, "role": role, "fsm": e.text,
                            "label": e.label, "slot": e.slot, "scores": s.tolist(), "mean": float(s.mean()),
-                           "epoch": self.epoch, "runs": n, "new_runs": new_runs if charge else 0, "budget_used": self.m.budget_used})
+                           "epoch": self.epoch, "runs": n, "new_runs": new_runs if charge else 0,
+                           "budget_used": self.m.budget_used})
 
     def _rebaseline(self, entry: _Entry) -> np.ndarray:
         """A new current, measured on the next epoch's fresh seeds (when the budget allows).
@@ -625,14 +628,38 @@ class _Search:
                     self.reason = "budget"
                     return
                 self.store.prune(emit_fsm(current, with_id=False))
-                current = self._perturb(self.best[0], np.random.default_rng([c.seed, self.iteration, 1]))
-                entry = _Entry(current, emit_fsm(current, with_id=False), "perturbed best", "restart")
-                self._measure([entry], c.runs, "restart")
-                scores = entry.scores
-                traces = self.m.traces(entry.text, self.seeds)
-                self.log.emit({"event": "restart", "iteration": self.iteration, "fsm": entry.text,
-                               "mean": float(scores.mean())})
+                current, scores = self._restart()
+                traces = self.m.traces(emit_fsm(current, with_id=False), self.seeds)
                 stale = sideways = 0
+
+    def _restart(self) -> tuple[FSM, np.ndarray]:
+        """Race `--restart-designs` perturbations of the best FSM (3 random mutations each); go on from the winner.
+
+        One perturbation is usually worse than the best: the race picks a good restart point
+        for the price of a few first stages, as irace samples new designs around its elites.
+        """
+        c = self.c
+        rng = np.random.default_rng([c.seed, self.iteration, 1])
+        size = max(1, min(c.restart_designs, (c.budget - self.m.budget_used) // c.runs))
+        entries: dict[str, _Entry] = {}
+        for _ in range(20 * size):
+            if len(entries) == size:
+                break
+            fsm = self._perturb(self.best[0], rng)
+            text = emit_fsm(fsm, with_id=False)
+            if text not in self.known:
+                entries.setdefault(text, _Entry(fsm, text, f"perturbed best {len(entries)}", "restart"))
+        if not entries:  # every perturbation already measured: restart from the best itself
+            best = _Entry(self.best[0], emit_fsm(self.best[0], with_id=False), "best", "restart")
+            entries[best.text] = best
+        survivors = self._race(list(entries.values()), "restart", None)
+        winner = max(survivors, key=lambda e: e.scores.mean())
+        for e in entries.values():
+            if e is not winner:
+                self.store.prune(e.text)
+        self.log.emit({"event": "restart", "iteration": self.iteration, "size": len(entries), "fsm": winner.text,
+                       "label": winner.label, "mean": float(winner.scores.mean()), "budget_used": self.m.budget_used})
+        return winner.fsm, self._rebaseline(winner) if len(entries) > 1 else winner.scores  # one: not selected
 
     def _perturb(self, fsm: FSM, rng: np.random.Generator, moves: int = 3) -> FSM:
         """A restart point: `moves` random mutations of the best FSM."""

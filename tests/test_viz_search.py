@@ -21,7 +21,8 @@ from viz import SearchRecorder, close_recording, open_recording
 # Tiny but real: a population start (with drops), sideways moves, two restarts (patience 1), an
 # improvement, a no-move, complete measurements of visible candidates, test scores; then the budget ends.
 SMALL = dict(mission="aggregation", budget=42, top_k=2, neighbours=6, runs=3, steps=60, robots=6, seed=2,
-             estimator="dwis", patience=1, restart=True, population=3, test_runs=2)
+             estimator="dwis", patience=1, restart=True, population=3, test_runs=2, invisible_slots=1,
+             race_alpha=0.1, restart_designs=1)
 FSM = "--nstates 2 --s0 0 --rwm0 5 --n0 1 --n0x0 0 --c0x0 5 --p0x0 0.25 --s1 1 --n1 1 --n1x0 0 --c1x0 5 --p1x0 0.1"
 
 
@@ -109,7 +110,7 @@ def test_search_recording_reads_back_and_does_not_change_the_search(tmp_path):
             latest[e["fsm"]] = e["scores"][0]
         if any(e is c for c in currents):
             replayed.append(latest[e["fsm"]])
-    for k, (event, run) in enumerate(zip(currents, recorder.replays, strict=True)):
+    for k, run in enumerate(recorder.replays):
         robots = rrd[f"search/accepted/{k}/arena/robots"]
         assert robots.rows == {f"accepted_{k}_step": config.steps, f"accepted_{k}_time": config.steps,
                                "replay_step": config.steps}

@@ -28,6 +28,7 @@ from optimizer.search import SearchConfig, read_config, search
 from sim.errors import PfsmError
 
 _CONFIG_FIELDS = {f.name for f in dataclasses.fields(SearchConfig)}
+_D = {f.name: f.default for f in dataclasses.fields(SearchConfig)}  # the CLI's defaults are the config's
 
 
 @contextlib.contextmanager
@@ -95,42 +96,49 @@ class _LiveProgress:
 
 def search_command(
     ctx: typer.Context,
-    mission: Annotated[str, typer.Option(help="Mission name: aggregation, foraging, shelter.")] = "foraging",
+    mission: Annotated[str, typer.Option(help="Mission name: aggregation, foraging, shelter.")] = _D["mission"],
     budget: Annotated[int, typer.Option(help="Simulation runs the search may spend (the test runs are extra).")]
-    = 1000,
-    top_k: Annotated[int, typer.Option("--top-k", help="Candidates simulated per iteration.")] = 3,
-    neighbours: Annotated[int, typer.Option(help="Neighbourhood size per iteration.")] = 30,
+    = _D["budget"],
+    top_k: Annotated[int, typer.Option("--top-k", help="Candidates simulated per iteration.")] = _D["top_k"],
+    neighbours: Annotated[int, typer.Option(help="Neighbourhood size per iteration.")] = _D["neighbours"],
     runs: Annotated[int, typer.Option(help="Seeds an FSM is measured on before it can be accepted (same seeds "
-                                      "for all).")] = 10,
-    estimator: Annotated[str, typer.Option(help="Estimator name, or random / all / oracle.")] = "dwis",
+                                      "for all).")] = _D["runs"],
+    estimator: Annotated[str, typer.Option(help="Estimator name, or random / all / oracle.")] = _D["estimator"],
     rank_by: Annotated[str, typer.Option("--rank-by", help="Visible candidates by predicted gain over the current: "
-                                         "ei (expected gain), p-improve, lcb (lower bound), estimate.")] = "ei",
+                                         "ei (expected gain), p-improve, lcb (lower bound), estimate.")]
+    = _D["rank_by"],
     invisible_slots: Annotated[int, typer.Option("--invisible-slots", help="Top-k slots kept for candidates the "
-                                                 "estimator cannot see (behaviour changes, new states).")] = 1,
+                                                 "estimator cannot see (behaviour changes, new states).")]
+    = _D["invisible_slots"],
     invisible_ranker: Annotated[str, typer.Option("--invisible-ranker", help="random, or an estimator that sees "
-                                                  "them (model).")] = "random",
+                                                  "them (model).")] = _D["invisible_ranker"],
     race_first: Annotated[int, typer.Option("--race-first", help="Seeds of a race's first stage (then x2.5 up to "
-                                            "--runs); 0: no racing.")] = 2,
-    race_alpha: Annotated[float, typer.Option("--race-alpha", help="Level of the paired t-test that drops a "
-                                              "raced candidate.")] = 0.1,
-    population: Annotated[int, typer.Option(help="Random designs raced for the start (without --initial).")] = 16,
-    sideways: Annotated[int, typer.Option(help="Most consecutive sideways moves (equal mean) off a plateau.")] = 3,
+                                            "--runs); 0: no racing.")] = _D["race_first"],
+    race_alpha: Annotated[float, typer.Option("--race-alpha", help="Level of the one-sided paired t-test "
+                                              "that drops a raced candidate (0.5: as soon as it is behind).")]
+    = _D["race_alpha"],
+    population: Annotated[int, typer.Option(help="Random designs raced for the start (without --initial).")]
+    = _D["population"],
+    sideways: Annotated[int, typer.Option(help="Most consecutive sideways moves (equal mean) off a plateau.")]
+    = _D["sideways"],
+    restart_designs: Annotated[int, typer.Option("--restart-designs", help="Perturbations of the best raced for "
+                                                 "a restart point.")] = _D["restart_designs"],
     rebaseline: Annotated[bool, typer.Option(help="Measure each new current again on fresh seeds (its selecting "
-                                             "seeds flatter it).")] = True,
+                                             "seeds flatter it).")] = _D["rebaseline"],
     test_runs: Annotated[int, typer.Option("--test-runs", help="Fresh seeds for the final score of the start and "
-                                           "the best (not in the budget); 0: none.")] = 30,
-    seed: Annotated[int, typer.Option(help="Master seed: same seed, same search.")] = 0,
+                                           "the best (not in the budget); 0: none.")] = _D["test_runs"],
+    seed: Annotated[int, typer.Option(help="Master seed: same seed, same search.")] = _D["seed"],
     workers: Annotated[int, typer.Option("--workers", "-j", help="Local worker processes.")] = 1,
-    steps: Annotated[int, typer.Option(help="Control steps per run (0.1 s each).")] = 2500,
-    robots: Annotated[int, typer.Option(help="Robots per run.")] = 20,
+    steps: Annotated[int, typer.Option(help="Control steps per run (0.1 s each).")] = _D["steps"],
+    robots: Annotated[int, typer.Option(help="Robots per run.")] = _D["robots"],
     option: Annotated[list[str] | None, typer.Option("--option", "-o", help="Estimator option KEY=VALUE "
                                                      "(repeat), e.g. -o gamma=0.95")] = None,
     mix: Annotated[str, typer.Option(help="Mutation operator mix: all, kuckling, thesis-params, thesis-removal.")]
-    = "all",
-    max_states: Annotated[int, typer.Option("--max-states", help="Most states a design may have.")] = 4,
+    = _D["mix"],
+    max_states: Annotated[int, typer.Option("--max-states", help="Most states a design may have.")] = _D["max_states"],
     patience: Annotated[int, typer.Option(help="Stop (or restart) after this many iterations without improvement; "
-                                               "0: never.")] = 8,
-    restart: Annotated[bool, typer.Option(help="Restart from a perturbed best instead of stopping.")] = True,
+                                               "0: never.")] = _D["patience"],
+    restart: Annotated[bool, typer.Option(help="Restart from a perturbed best instead of stopping.")] = _D["restart"],
     initial: Annotated[str | None, typer.Option(help="Initial FSM (AutoMoDe string); default: the winner of a "
                                                 "race among --population random designs.")] = None,
     time_limit: Annotated[float | None, typer.Option("--time-limit", help="Stop after this many seconds (then "
