@@ -14,7 +14,9 @@ Arms (--scale full: 2500 steps, 20 robots, --runs 10):
                       point estimate, no invisible share), random, all
     aggregation, shelter: from random starts, 3 seeds, budget 1000: default, random, irace
 irace is Debian's r-cran-irace 3.5 over the Chocolate grammar with pfsm as its target runner
-(benchmarks/irace/); its best-so-far is its elite after each iteration.
+(benchmarks/irace/); its best-so-far is its elite after each iteration. irace refuses a budget
+below 1008 for this grammar, so its 1000-run arms get 1008 (its curve is read at the same
+checkpoints).
 
     .venv/bin/python benchmarks/search_efficiency.py --scale small    # a few minutes: the machinery
     .venv/bin/python benchmarks/search_efficiency.py --scale full     # many hours: run it again to continue
@@ -43,6 +45,7 @@ ELITE_947 = ("--nstates 3 --s0 0 --rwm0 15 --n0 4 --n0x0 1 --c0x0 4 --p0x0 9 --w
              "--w0x1 3.88 --n0x2 1 --c0x2 5 --p0x2 0.65 --n0x3 1 --c0x3 2 --p0x3 0.13 --s1 1 --n1 1 --n1x0 1 "
              "--c1x0 4 --p1x0 6 --w1x0 2.09 --s2 0 --rwm2 53 --n2 4 --n2x0 0 --c2x0 0 --p2x0 0.35 --n2x1 0 "
              "--c2x1 1 --p2x1 0.82 --n2x2 1 --c2x2 3 --p2x2 6 --w2x2 5.73 --n2x3 0 --c2x3 2 --p2x3 0.42")
+IRACE_MIN_BUDGET = 1008  # irace 3.5 refuses less for this grammar (101 parameters, 8 planned iterations)
 RANKER_OPTIONS: dict[str, dict[str, Any]] = {  # arm name -> SearchConfig options
     "default": {},
     "dwis": {"estimator": "dwis", "rank_by": "estimate", "invisible_slots": 0},
@@ -142,7 +145,8 @@ def run_arm(scenario: Scenario, arm: str, seed: int, scale: Scale, runs_dir: Pat
     if arm == "irace":
         from benchmarks.irace.run_irace import run_irace
 
-        run_irace(scenario.mission, scenario.budget, seed + 1, out, steps=scale.steps, robots=scale.robots)
+        budget = max(scenario.budget, IRACE_MIN_BUDGET)
+        run_irace(scenario.mission, budget, seed + 1, out, steps=scale.steps, robots=scale.robots)
     elif not (out / "events.jsonl").exists() or '"event": "end"' not in (out / "events.jsonl").read_text():
         config = SearchConfig(mission=scenario.mission, budget=scenario.budget, runs=scale.runs, seed=seed,
                               steps=scale.steps, robots=scale.robots, initial=scenario.initial, test_runs=0,
