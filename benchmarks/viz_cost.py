@@ -84,10 +84,11 @@ def main() -> None:
     ]
     if args.search:
         cfg = SearchConfig(mission=MISSION, budget=30, runs=5, steps=400, robots=ROBOTS, neighbours=10, top_k=2,
-                           seed=2, estimator="dwis")
+                           seed=2, estimator="dwis", population=4, test_runs=0)
         plain_times, recorded_times, inside = [], [], []
         with tempfile.TemporaryDirectory() as tmp:
-            search(SearchConfig(mission=MISSION, budget=6, runs=2, steps=50, robots=5, neighbours=3), Path(tmp) / "w")
+            search(SearchConfig(mission=MISSION, budget=6, runs=2, steps=50, robots=5, neighbours=3, population=2,
+                                test_runs=0), Path(tmp) / "w")
             for k in range(args.repeat):  # alternate, so load changes on a shared host hit both alike
                 t1 = time.perf_counter()
                 plain = search(cfg, Path(tmp) / f"plain{k}")

@@ -59,8 +59,8 @@ def search_blueprint(accepted: Sequence[tuple[str, str]] = (), root: str = "sear
 
     plots = rrb.Vertical(
         rrb.TimeSeriesView(origin=f"{root}/scores", name="measured score vs simulations"),
-        rrb.Spatial2DView(origin=f"{root}/estimate_vs_measured", name="estimate (x) vs measured (y)"),
-        rrb.BarChartView(origin=f"{root}/neighbourhood/predictions", name="neighbourhood predictions, rank order"),
+        rrb.Spatial2DView(origin=f"{root}/estimate_vs_measured", name="predicted gain (x) vs measured gain (y)"),
+        rrb.BarChartView(origin=f"{root}/neighbourhood/predictions", name="predicted gains of the visible candidates"),
     )
     log = rrb.Vertical(
         rrb.TextLogView(origin=f"{root}/log", name="decisions"),

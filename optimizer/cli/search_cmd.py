@@ -193,8 +193,8 @@ def search_command(
         return
     console.print(f"[bold]best FSM[/] ({cfg.mission}):")
     console.print(result.best_fsm, highlight=False, soft_wrap=True)
-    console.print(_score_line("best ", result.best_mean, result.best_test_mean, cfg), highlight=False)
-    console.print(_score_line("start", result.start_mean, result.start_test_mean, cfg), highlight=False)
+    console.print(_score_line("best ", result.best_mean, result.best_test_mean, cfg, "selection bias"), highlight=False)
+    console.print(_score_line("start", result.start_mean, result.start_test_mean, cfg, "difference"), highlight=False)
     console.print(f"budget used {result.budget_used}/{cfg.budget} runs (+{result.test_runs_used} test runs), "
                   f"{result.iterations} iterations, {result.accepted} improvements, ranker {result.estimator}; "
                   f"stopped: {result.reason}; log in {out_dir}/events.jsonl", highlight=False)
@@ -202,13 +202,13 @@ def search_command(
         console.print(f"continue with: pfsm search --resume {out_dir}", highlight=False)
 
 
-def _score_line(name: str, search_mean: float, test_mean: float | None, cfg: SearchConfig) -> str:
-    """Search-seed mean next to the fresh-seed mean; the gap is the selection bias."""
+def _score_line(name: str, search_mean: float, test_mean: float | None, cfg: SearchConfig, gap: str) -> str:
+    """Search-seed mean next to the fresh-seed mean; for a selected FSM the gap is the selection bias."""
     line = f"{name}: {search_mean:.4g} on the {cfg.runs} search seeds"
     if test_mean is None:
         return line + " (no test runs)"
     return line + (f", {test_mean:.4g} on {cfg.test_runs} fresh test seeds "
-                   f"(selection bias {search_mean - test_mean:+.3g})")
+                   f"({gap} {search_mean - test_mean:+.3g})")
 
 
 def register(app: typer.Typer) -> None:
