@@ -283,3 +283,26 @@ def test_cli_summary_and_toml_config(tmp_path):
     bad = subprocess.run([*PFSM, "search", "--config", str(tmp_path / "missing.toml")], capture_output=True,
                          text=True)
     assert bad.returncode == 2 and bad.stderr.count("\n") == 1
+
+
+def test_slots_rank_visible_candidates_by_expected_gain_and_keep_a_share_for_the_invisible(tmp_path):
+    config = SearchConfig(**{**SMALL, "budget": 60, "top_k": 3, "invisible_slots": 1, "neighbours": 10})
+    search(config, tmp_path)
+    log = events(tmp_path)
+    hoods = [e for e in log if e["event"] == "neighbourhood"]
+    assert hoods
+    for e in hoods:
+        cands, chosen, slots = e["candidates"], e["chosen"], e["slots"]
+        visible = [i for i, c in enumerate(cands) if c["evidence"] == "visible"]
+        blind = [i for i, c in enumerate(cands) if c["evidence"] in ("invisible", "flat")]
+        n_vis, n_blind = slots.count("visible"), slots.count("invisible")
+        assert n_vis + n_blind == len(chosen) <= config.top_k
+        # the invisible pool gets its share unless it is empty; more only when the visible pool ran out
+        assert n_blind == min(1, len(blind)) or (n_vis == len(visible) and n_blind <= len(blind))
+        raced = [i for i, slot in zip(chosen, slots, strict=True) if slot == "visible"]
+        by_gain = sorted(visible, key=lambda i: (-cands[i]["expected_gain"], -cands[i]["delta"], i))
+        assert raced == by_gain[:n_vis]
+        assert all(cands[i]["evidence"] in ("invisible", "flat") for i, s in zip(chosen, slots, strict=True)
+                   if s == "invisible")
+    raced_slots = {e["slot"] for e in log if e["event"] == "measure" and e["role"] == "candidate"}
+    assert raced_slots <= {"visible", "invisible"} and raced_slots
