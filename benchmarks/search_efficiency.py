@@ -193,7 +193,7 @@ def report(scale_name: str, scale: Scale, runs_dir: Path, pool: ProcessPoolExecu
         points = checkpoints(sc.budget)
         lines.append(f"\n## {sc.name} ({sc.mission}, budget {sc.budget}, start: "
                      f"{'elite 947' if sc.initial else 'random'})")
-        lines.append(f"{'arm':8s} {'done':>5s} " + " ".join(f"{p:>16d}" for p in points))
+        lines.append(f"{'arm':8s} {'done':>5s}  checkpoints (runs): " + " ".join(str(p) for p in points))
         figure[sc.name] = {}
         for arm in sc.arms:
             outs = [runs_dir / sc.name / arm / f"seed-{s}" for s in range(sc.seeds)]
@@ -205,14 +205,68 @@ def report(scale_name: str, scale: Scale, runs_dir: Path, pool: ProcessPoolExecu
                                                                           tests, pool)] for o in done])
             med = np.nanmedian(curves, axis=0)
             lo, hi = np.nanmin(curves, axis=0), np.nanmax(curves, axis=0)
-            cells = " ".join(f"{m:6.1f} [{a:4.1f},{b:4.1f}]" for m, a, b in zip(med, lo, hi, strict=True))
+            digits = 3 if np.nanmax(np.abs(curves)) < 10 else 1  # aggregation scores are fractions
+            cells = " ".join(f"{m:.{digits}f} [{a:.{digits}f}, {b:.{digits}f}]" for m, a, b in zip(med, lo, hi,
+                                                                                          strict=True))
             lines.append(f"{arm:8s} {len(done):>2d}/{sc.seeds:<2d} {cells}")
             figure[sc.name][arm] = (points, curves)
+    lines += targets(figure)
     if wall:
         lines.append("\n# wall time of the searches run by this invocation (s): "
                      + ", ".join(f"{k} {v:.0f}" for k, v in wall.items()))
     _plot(figure, HERE / "results" / f"search_efficiency_{scale_name}.png")
     return "\n".join(lines) + "\n"
+
+
+def targets(figure: dict[str, dict[str, tuple[list[int], np.ndarray]]]) -> list[str]:
+    """The issue's targets, read off the medians; 'separate' only where the [min, max] bands do not overlap."""
+    out = ["\n## targets (medians over the seeds run so far; n = seeds per arm)"]
+
+    def final(scenario: str, arm: str) -> tuple[float, float, float, int] | None:
+        if arm not in figure.get(scenario, {}):
+            return None
+        c = figure[scenario][arm][1][:, -1]
+        return float(np.nanmedian(c)), float(np.nanmin(c)), float(np.nanmax(c)), len(c)
+
+    def first_reaching(scenario: str, arm: str, level: float) -> int | None:
+        points, curves = figure[scenario][arm]
+        med = np.nanmedian(curves, axis=0)
+        return next((p for p, m in zip(points, med, strict=True) if m >= level), None)
+
+    fr = "foraging-random"
+    d, i = final(fr, "default"), final(fr, "irace")
+    if d and i:
+        reach = first_reaching(fr, "default", i[0])
+        out.append(f"- {fr}: default {d[0]:.1f} (n={d[3]}) vs irace {i[0]:.1f} (n={i[3]}) at the end: "
+                   f"{'met' if d[0] >= i[0] else 'missed'}; {_bands(d, i)}; "
+                   f"default reaches irace's final median at {reach if reach else 'no checkpoint'} "
+                   f"({'met' if reach and reach <= 1000 else 'missed'}: at most 1000)")
+    fe = "foraging-elite"
+    d = final(fe, "default")
+    if d:
+        out.append(f"- {fe}: default {d[0]:.1f} (n={d[3]}) after 1000 runs: {'met' if d[0] >= 43 else 'missed'} "
+                   "(at least 43)")
+        a = final(fe, "all")
+        if a:
+            reach = first_reaching(fe, "default", a[0])
+            out.append(f"- {fe}: default reaches `all`'s final median {a[0]:.1f} at "
+                       f"{reach if reach else 'no checkpoint'} ({'met' if reach and reach <= 1000 / 3 else 'missed'}: "
+                       "at most 1/3 of `all`'s 1000)")
+    for scenario, arms in figure.items():
+        if "default" in arms and "random" in arms:
+            dm = np.nanmedian(arms["default"][1], axis=0)
+            rm = np.nanmedian(arms["random"][1], axis=0)
+            worse = [p for p, a, b in zip(arms["default"][0], dm, rm, strict=True) if a < b]
+            out.append(f"- {scenario}: default no worse than random at every checkpoint: "
+                       f"{'met' if not worse else 'missed at ' + ', '.join(map(str, worse))}")
+    return out
+
+
+def _bands(a: tuple[float, float, float, int], b: tuple[float, float, float, int]) -> str:
+    """Whether the [min, max] bands of two arms separate; below 3 seeds each, no call is made."""
+    if min(a[3], b[3]) < 3:
+        return "too few seeds to call the bands"
+    return "bands separate" if a[1] > b[2] or b[1] > a[2] else "bands overlap (not better)"
 
 
 def _plot(figure: dict[str, dict[str, tuple[list[int], np.ndarray]]], path: Path) -> None:
@@ -227,8 +281,12 @@ def _plot(figure: dict[str, dict[str, tuple[list[int], np.ndarray]]], path: Path
     panels = [name for name, arms in figure.items() if arms]
     if not panels:
         return
-    fig, axes = plt.subplots(1, len(panels), figsize=(4.6 * len(panels), 3.8), squeeze=False)
-    for ax, name in zip(axes[0], panels, strict=True):
+    cols = min(2, len(panels))
+    rows = -(-len(panels) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(5.2 * cols, 3.9 * rows), squeeze=False)
+    for ax in axes.flat[len(panels):]:
+        ax.set_visible(False)
+    for ax, name in zip(axes.flat, panels, strict=False):
         for arm, (points, curves) in figure[name].items():
             med = np.nanmedian(curves, axis=0)
             line, = ax.plot(points, med, marker="o", markersize=3, label=f"{arm} (n={len(curves)})")
