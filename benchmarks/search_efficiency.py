@@ -147,7 +147,7 @@ def run_arm(scenario: Scenario, arm: str, seed: int, scale: Scale, runs_dir: Pat
 
         budget = max(scenario.budget, IRACE_MIN_BUDGET)
         run_irace(scenario.mission, budget, seed + 1, out, steps=scale.steps, robots=scale.robots)
-    elif not (out / "events.jsonl").exists() or '"event": "end"' not in (out / "events.jsonl").read_text():
+    elif not finished(arm, out):
         config = SearchConfig(mission=scenario.mission, budget=scenario.budget, runs=scale.runs, seed=seed,
                               steps=scale.steps, robots=scale.robots, initial=scenario.initial, test_runs=0,
                               **{**scale.options, **RANKER_OPTIONS[arm]})

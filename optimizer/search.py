@@ -492,7 +492,7 @@ class _Search:
                 for i, t in zip(open_, truth, strict=True):
                     info[i]["truth"] = float(t.mean())
                 order = sorted(open_, key=lambda i: (-info[i]["truth"], i))
-            return info, [(i, c.estimator) for i in order[: len(order) if c.estimator == "all" else k]]
+            return info, [(i, c.estimator) for i in order[:k]]
         visible = [i for i in open_ if info[i]["evidence"] == VISIBLE]
         if visible:
             from estimators import improvement
@@ -532,28 +532,41 @@ class _Search:
             self._measure([entry], c.runs, "initial")
             return start, entry.scores
         rng = np.random.default_rng([c.seed, 0])
-        size = max(1, min(c.population, c.budget // c.runs))  # every design could run to the end of the race
-        entries: dict[str, _Entry] = {}
-        for _ in range(50 * size):
-            if len(entries) == size:
-                break
-            fsm = random_design(rng, c.max_states)
-            text = emit_fsm(fsm, with_id=False)
-            entries.setdefault(text, _Entry(fsm, text, f"random design {len(entries)}", "population"))
-        survivors = self._race(list(entries.values()), "population", None)
-        winner = max(survivors, key=lambda e: e.scores.mean())
+        entries = self._designs(lambda: random_design(rng, c.max_states), c.population, 50, "random design",
+                                "population")
+        winner = self._race_designs(entries, "population")
         self.log.emit({"event": "population", "size": len(entries), "fsm": winner.text, "label": winner.label,
                        "scores": winner.scores.tolist(), "mean": float(winner.scores.mean()),
                        "budget_used": self.m.budget_used})
-        for e in entries.values():
+        return winner.fsm, self._rebaseline(winner)
+
+    def _designs(self, draw: Callable[[], FSM], size: int, tries: int, label: str, slot: str) -> list[_Entry]:
+        """Up to `size` distinct designs never measured before (`tries` draws each), to race for a start point.
+
+        At most as many as could all run to the end of the race within the budget.
+        """
+        size = max(1, min(size, (self.c.budget - self.m.budget_used) // self.c.runs))
+        entries: dict[str, _Entry] = {}
+        for _ in range(tries * size):
+            if len(entries) == size:
+                break
+            fsm = draw()
+            text = emit_fsm(fsm, with_id=False)
+            if text not in self.known:
+                entries.setdefault(text, _Entry(fsm, text, f"{label} {len(entries)}", slot))
+        return list(entries.values())
+
+    def _race_designs(self, entries: list[_Entry], role: str) -> _Entry:
+        """The winner of a race among designs (each against the leader); the losers' traces are pruned."""
+        winner = max(self._race(entries, role, None), key=lambda e: e.scores.mean())
+        for e in entries:
             if e is not winner:
                 self.store.prune(e.text)
-        return winner.fsm, self._rebaseline(winner)
+        return winner
 
     def run(self) -> SearchResult:
         c = self.c
         self.log.emit({"event": "start", "version": LOG_VERSION, "config": c.to_dict(), "seeds": self.seeds})
-        self.start = self.best = self.current = None
         self.accepted = 0
         try:
             current, scores = self._start()
@@ -577,13 +590,12 @@ class _Search:
             rng = np.random.default_rng([c.seed, self.iteration])
             ctx = MutationContext(max_states=c.max_states, activity=transition_activity(traces))
             variants = neighbourhood(current, rng, c.neighbours, mix=c.mix, context=ctx)
-            k = min(c.top_k, (c.budget - self.m.budget_used) // c.runs)
+            room = (c.budget - self.m.budget_used) // c.runs  # candidates that could all run to the end
+            k = room if c.estimator == "all" else min(c.top_k, room)
             info, chosen = self._select(current, traces, variants, rng, k)
             self.log.emit({"event": "neighbourhood", "iteration": self.iteration, "ranker": c.estimator,
                            "rank_by": c.rank_by, "candidates": info, "chosen": [i for i, _ in chosen],
                            "slots": [s for _, s in chosen]})
-            if c.estimator == "all":
-                chosen = chosen[: (c.budget - self.m.budget_used) // c.runs]
             entries = [_Entry(variants[i].fsm, info[i]["fsm"], variants[i].label, slot) for i, slot in chosen]
             survivors = self._race(entries, "candidate", scores) if entries else []
             winner = max(survivors, key=lambda e: e.scores.mean(), default=None)  # first of equals
@@ -640,23 +652,11 @@ class _Search:
         """
         c = self.c
         rng = np.random.default_rng([c.seed, self.iteration, 1])
-        size = max(1, min(c.restart_designs, (c.budget - self.m.budget_used) // c.runs))
-        entries: dict[str, _Entry] = {}
-        for _ in range(20 * size):
-            if len(entries) == size:
-                break
-            fsm = self._perturb(self.best[0], rng)
-            text = emit_fsm(fsm, with_id=False)
-            if text not in self.known:
-                entries.setdefault(text, _Entry(fsm, text, f"perturbed best {len(entries)}", "restart"))
+        entries = self._designs(lambda: self._perturb(self.best[0], rng), c.restart_designs, 20, "perturbed best",
+                                "restart")
         if not entries:  # every perturbation already measured: restart from the best itself
-            best = _Entry(self.best[0], emit_fsm(self.best[0], with_id=False), "best", "restart")
-            entries[best.text] = best
-        survivors = self._race(list(entries.values()), "restart", None)
-        winner = max(survivors, key=lambda e: e.scores.mean())
-        for e in entries.values():
-            if e is not winner:
-                self.store.prune(e.text)
+            entries = [_Entry(self.best[0], emit_fsm(self.best[0], with_id=False), "best", "restart")]
+        winner = self._race_designs(entries, "restart")
         self.log.emit({"event": "restart", "iteration": self.iteration, "size": len(entries), "fsm": winner.text,
                        "label": winner.label, "mean": float(winner.scores.mean()), "budget_used": self.m.budget_used})
         return winner.fsm, self._rebaseline(winner) if len(entries) > 1 else winner.scores  # one: not selected
@@ -713,10 +713,7 @@ def search(config: SearchConfig, out_dir: str | Path, *, executor: Executor | No
     deadline = None if time_limit is None else time.monotonic() + time_limit
     state = _Search(config, out, log, executor, deadline)
     try:
-        return state.run()
-    except _Paused:
-        raise PfsmError("--time-limit reached before the start was measured; nothing to report yet "
-                        "(resume to continue)") from None
+        return state.run()  # a --time-limit pause comes back as a result (the start's race always finishes)
     finally:
         state.store.close()
         log.close()
