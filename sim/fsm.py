@@ -113,8 +113,6 @@ class FSM:
 
 
 _FLAG = re.compile(r"--(nstates|s|rwm|att|rep|n|c|p|w)(\d*)(?:x(\d+))?\Z")
-_STATE_FLAGS = {"s", "rwm", "att", "rep", "n"}
-_TRANSITION_FLAGS = {"n", "c", "p", "w"}
 
 
 def _number(value: float) -> str:
@@ -162,23 +160,48 @@ def _check_range(flag: str, what: str, value: float, lo: float, hi: float) -> No
         raise FSMError(f"{flag}: {what} is {_number(value)}, allowed range {_number(lo)}..{_number(hi)}")
 
 
+def _split_command_line(tokens: list[str]) -> tuple[str | None, list[str]]:
+    """The FSM tokens and ID of a string that may carry `--fsm-config [ID]` (and, before it, a command line).
+
+    automode_main takes every token after `--fsm-config` as the FSM; what precedes it (`-c FILE
+    --seed 3`) is ARGoS's. A first token that is not a flag is the ID of irace/AutoMoDe files.
+    """
+    if "--fsm-config" not in tokens:
+        return None, tokens
+    rest = tokens[tokens.index("--fsm-config") + 1:]
+    fsm_id = None
+    if rest and not rest[0].startswith("--"):
+        fsm_id, rest = rest[0], rest[1:]
+    if not rest:
+        raise FSMError("--fsm-config: no FSM string after it" if fsm_id is None
+                       else f"--fsm-config {fsm_id}: no FSM string after the ID")
+    return fsm_id, rest
+
+
+def _same_value(a: str, b: str) -> bool:
+    try:
+        return float(a) == float(b)
+    except ValueError:
+        return a == b
+
+
 def parse_fsm(text: str, *, strict: bool = False, max_states: int | None = DEFAULT_MAX_STATES) -> FSM:
     """Parse and validate an AutoMoDe `--fsm-config` string.
 
-    Accepts an optional leading `--fsm-config <ID>`, CRLF and runs of whitespace.
-    `strict` enforces the irace domain of Vanilla/Chocolate (<= 4 states, xi an integer
-    in 1..10, 1..4 transitions per state); otherwise up to `max_states` states (None: any).
-    Raises `FSMError` naming the flag, the value and the allowed range.
+    Reads what AutoMoDe's FSM builder reads (docs/fsm.md): an optional `--fsm-config [ID]`
+    prefix, CRLF and runs of whitespace, flags in any order within their state's and their
+    transition's block, a repeated flag with the same value, and (outside strict mode) a state
+    without `--n<i>` as a state with no transitions. `strict` enforces the irace domain of
+    Vanilla/Chocolate (<= 4 states, xi an integer in 1..10, 1..4 transitions per state);
+    otherwise up to `max_states` states (None: any). Raises `FSMError` naming the flag, the
+    value and the allowed range.
     """
     tokens = text.split()
     if not tokens:
         raise FSMError("empty FSM string")
-    fsm_id = None
-    if tokens[0] == "--fsm-config":
-        if len(tokens) < 2 or tokens[1].startswith("--"):
-            raise FSMError("--fsm-config: missing ID")
-        fsm_id, tokens = tokens[1], tokens[2:]
+    fsm_id, tokens = _split_command_line(tokens)
     flags: dict[str, str] = {}
+    position: dict[str, int] = {}  # of the first occurrence, the one AutoMoDe reads
     for k in range(0, len(tokens), 2):
         flag = tokens[k]
         if not _FLAG.match(flag):
@@ -190,8 +213,12 @@ def parse_fsm(text: str, *, strict: bool = False, max_states: int | None = DEFAU
         if value.startswith("--"):
             raise FSMError(f"{flag}: missing value (got flag {value})")
         if flag in flags:
-            raise FSMError(f"{flag}: duplicated flag")
+            if not _same_value(flags[flag], value):
+                raise FSMError(f"{flag}: given twice with different values ({flags[flag]} and {value}); "
+                               "AutoMoDe would read only the first")
+            continue
         flags[flag] = value
+        position[flag] = k
     used: set[str] = set()
 
     def take(flag: str, kind: type) -> float:
@@ -218,10 +245,11 @@ def parse_fsm(text: str, *, strict: bool = False, max_states: int | None = DEFAU
                 raise FSMError(f"--{name}{i}: parameter given for state {i}, whose behaviour "
                                f"{code} ({behaviour.name.lower()}) has no {name} parameter")
         transitions = []
-        if n_states > 1:
+        # AutoMoDe reads a state without --n<i> as one with no transitions; irace always writes it.
+        if (n_states > 1) if strict else f"--n{i}" in flags:
             n_out = int(take(f"--n{i}", int))
             _check_range(f"--n{i}", f"number of transitions of state {i}", n_out, 1 if strict else 0,
-                         MAX_TRANSITIONS)
+                         MAX_TRANSITIONS if n_states > 1 else 0)
             for j in range(n_out):
                 transitions.append(_parse_transition(take, flags, used, i, j, n_states, strict))
         states.append(State(behaviour, param, tuple(transitions)))
@@ -229,7 +257,38 @@ def parse_fsm(text: str, *, strict: bool = False, max_states: int | None = DEFAU
         if flag not in used:
             raise FSMError(f"{flag}: unexpected flag for an FSM with {n_states} state(s) "
                            "and these transition counts")
+    _check_blocks(position, states)
     return FSM(tuple(states), fsm_id)
+
+
+def _check_blocks(position: dict[str, int], states: list[State]) -> None:
+    """Each flag must lie where AutoMoDe's builder looks for it, or ARGoS would run another FSM.
+
+    The builder reads state i from the first `--s<i>` to the first `--s<i+1>` (or the end), and
+    transition j of it from `--n<i>x<j>` to `--n<i>x<j+1>` (or the state's end); it never reads a
+    flag that lies elsewhere.
+    """
+    n = len(states)
+    for i in range(1, n):
+        if position[f"--s{i}"] < position[f"--s{i - 1}"]:
+            raise FSMError(f"--s{i}: comes before --s{i - 1}; AutoMoDe reads the states in order")
+    for i, state in enumerate(states):
+        start, stop = position[f"--s{i}"], position[f"--s{i + 1}"] if i + 1 < n else math.inf
+        where = f"--s{i} to " + (f"--s{i + 1}" if i + 1 < n else "the end")
+        own = [f"--n{i}"] + [f"--{name}{i}" for name, *_ in _BEHAVIOUR_PARAM.values()]
+        heads = [f"--n{i}x{j}" for j in range(len(state.transitions))]
+        for flag in own + heads:
+            if flag in position and not start < position[flag] < stop:
+                raise FSMError(f"{flag}: outside the flags of state {i}, which AutoMoDe reads from {where}")
+        for j, head in enumerate(heads):
+            t_stop = position[heads[j + 1]] if j + 1 < len(heads) else stop
+            if position[head] > t_stop:
+                raise FSMError(f"{heads[j + 1]}: comes before {head}; AutoMoDe reads the transitions in order")
+            t_where = f"{head} to " + (heads[j + 1] if j + 1 < len(heads) else f"the end of state {i}")
+            for flag in (f"--c{i}x{j}", f"--p{i}x{j}", f"--w{i}x{j}"):
+                if flag in position and not position[head] < position[flag] < t_stop:
+                    raise FSMError(f"{flag}: outside the flags of transition {j} of state {i}, which AutoMoDe "
+                                   f"reads from {t_where}")
 
 
 def _parse_transition(take, flags, used, i: int, j: int, n_states: int, strict: bool) -> Transition:

@@ -113,7 +113,7 @@ def test_corrupted_strings_raise_only_fsm_error(text, strict):
     ("", "empty FSM string"),
     ("   \r\n ", "empty FSM string"),
     ("--nstates 1 --s0 1 --foo 3", "--foo: unknown flag"),
-    ("--nstates 1 --s0 1 --s0 1", "--s0: duplicated flag"),
+    ("--nstates 1 --s0 1 --s0 2", "--s0: given twice with different values (1 and 2)"),
     ("--nstates 1", "--s0: missing flag"),
     ("--nstates 1 --s0 0", "--rwm0: missing flag"),
     ("--nstates 1 --s0 6", "--s0: behaviour of state 0 is 6, allowed range 0..5"),
@@ -135,12 +135,22 @@ def test_corrupted_strings_raise_only_fsm_error(text, strict):
     ("--nstates 2 --s0 1 --n0 1 --n0x0 0 --c0x0 3 --p0x0 2 --w0x0 21 --s1 1 --n1 0",
      "--w0x0: eta of transition 0 of state 0 is 21, allowed range 0..20"),
     ("--nstates 2 --s0 1 --n0 1 --n0x0 0 --c0x0 5 --p0x0 nan --s1 1 --n1 0", "--p0x0: value 'nan' is not a finite"),
-    ("--nstates 1 --s0 1 --n0 1", "--n0: unexpected flag"),
-    ("--nstates 2 --s0 1 --s1 1", "--n0: missing flag"),
+    ("--nstates 1 --s0 1 --n0 1", "--n0: number of transitions of state 0 is 1, allowed range 0..0"),
+    ("--nstates 1 --s0 1 --n0 0 --n0x0 0", "--n0x0: unexpected flag"),
+    ("--nstates 2 --s0 1 --s1 1 --n0 0", "--n0: outside the flags of state 0, which AutoMoDe reads from --s0 to --s1"),
+    ("--nstates 2 --s1 1 --s0 1", "--s1: comes before --s0; AutoMoDe reads the states in order"),
+    ("--nstates 2 --s0 1 --n0 2 --n0x1 0 --c0x1 5 --p0x1 0.3 --n0x0 0 --c0x0 5 --p0x0 0.3 --s1 1",
+     "--n0x1: comes before --n0x0; AutoMoDe reads the transitions in order"),
+    ("--nstates 2 --s0 1 --n0 1 --c0x0 5 --n0x0 0 --p0x0 0.3 --s1 1",
+     "--c0x0: outside the flags of transition 0 of state 0, which AutoMoDe reads from --n0x0 to the end of state 0"),
+    ("--nstates 2 --s0 1 --n0 1 --n0x0 0 --c0x0 5 --s1 1 --p0x0 0.3", "--p0x0: outside the flags of transition 0"),
+    ("--nstates 2 --rwm0 3 --s0 0 --s1 1", "--rwm0: outside the flags of state 0"),
     ("--nstates 7 --s0 1", "--nstates: number of states is 7, allowed range 1..6"),
     ("--nstates 1 --s0", "--s0: flag without a value"),
     ("--nstates 1 --s0 --rwm0 3", "--s0: missing value (got flag --rwm0)"),
-    ("--fsm-config", "--fsm-config: missing ID"),
+    ("--fsm-config", "--fsm-config: no FSM string after it"),
+    ("--fsm-config 455", "--fsm-config 455: no FSM string after the ID"),
+    ("automode_main -c x.argos --fsm-config", "--fsm-config: no FSM string after it"),
     ("nstates 1 --s0 1", "expected a --flag, got 'nstates'"),
     ("--nstates x --s0 1", "--nstates: value 'x' is not a number"),
 ])
@@ -158,6 +168,8 @@ def test_strict_and_lenient_modes():
         parse_fsm(REFERENCE_LINES[8], strict=True)  # 947ba pushes xi to 18
     with pytest.raises(FSMError, match="--n0: number of transitions of state 0 is 0, allowed range 1..4"):
         parse_fsm("--nstates 2 --s0 1 --n0 0 --s1 1 --n1 0", strict=True)
+    with pytest.raises(FSMError, match="--n1: missing flag"):  # irace always writes --n<i>
+        parse_fsm("--nstates 2 --s0 1 --n0 1 --n0x0 0 --c0x0 5 --p0x0 0.5 --s1 1", strict=True)
     big = FSM(tuple(State(Behaviour.STOP, None, (Transition((i + 1) % 8, Condition.FIXED_PROBABILITY, 0.5),))
                     for i in range(8)))
     with pytest.raises(FSMError, match="allowed range 1..6"):
