@@ -10,6 +10,7 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
+from typing import TypeVar
 
 import numpy as np
 
@@ -18,6 +19,8 @@ from sim.errors import MissionError
 from sim.fsm import FSM
 from sim.missions import get_mission
 from sim.trace import Trace, TraceSet
+
+_T = TypeVar("_T")
 
 
 @dataclass(frozen=True)
@@ -44,6 +47,11 @@ def derive_seeds(master: int, runs: int) -> list[int]:
             for child in np.random.SeedSequence(master).spawn(runs)]
 
 
+def score_job(job: SimJob) -> float:
+    """Run one job and return only its score (what a batch evaluation keeps)."""
+    return float(simulate(job.fsm, job.mission, job.seed, steps=job.steps, robots=job.robots).score)
+
+
 def run_many(fsm: FSM | str, mission: str, seeds: Sequence[int], *, steps: int = DEFAULT_STEPS,
              robots: int = DEFAULT_ROBOTS, executor: Executor | None = None, workers: int = 1,
              progress: Callable[[int], None] | None = None) -> TraceSet:
@@ -55,32 +63,57 @@ def run_many(fsm: FSM | str, mission: str, seeds: Sequence[int], *, steps: int =
     """
     text = canonical_fsm(fsm)
     name = get_mission(mission).name
-    if not seeds:
-        raise MissionError("no seeds to run")
+    jobs = _jobs([text], name, seeds, steps, robots, workers)
+    traces = _execute(run_job, jobs, executor, workers, progress)
+    meta = {"steps": steps, "robots": robots, "simulator": "pfsm-pymunk"}
+    return TraceSet.from_traces(text, name, traces, meta=meta)
+
+
+def score_many(fsms: Sequence[FSM | str], mission: str, seeds: Sequence[int], *, steps: int = DEFAULT_STEPS,
+               robots: int = DEFAULT_ROBOTS, executor: Executor | None = None, workers: int = 1,
+               progress: Callable[[int], None] | None = None) -> np.ndarray:
+    """Scores of every FSM on the same seeds, `(len(fsms), len(seeds))`: all runs share one executor.
+
+    Only scores come back, so a file of hundreds of FSMs needs no memory for traces.
+    """
+    texts = [canonical_fsm(f) for f in fsms]
+    jobs = _jobs(texts, get_mission(mission).name, seeds, steps, robots, workers)
+    scores = _execute(score_job, jobs, executor, workers, progress)
+    return np.array(scores, dtype=np.float64).reshape(len(texts), len(seeds))
+
+
+def _jobs(texts: Sequence[str], mission: str, seeds: Sequence[int], steps: int, robots: int,
+          workers: int) -> list[SimJob]:
+    if not texts or not seeds:
+        raise MissionError("no FSM or no seeds to run")
     if workers < 1:
         raise MissionError(f"workers is {workers}, must be at least 1")
     if steps < 1:
         raise MissionError(f"steps is {steps}, must be at least 1")
-    jobs = [SimJob(text, name, int(s), steps, robots) for s in seeds]
-    traces: list[Trace | None] = [None] * len(jobs)
+    return [SimJob(text, mission, int(s), steps, robots) for text in texts for s in seeds]
+
+
+def _execute(task: Callable[[SimJob], _T], jobs: list[SimJob], executor: Executor | None, workers: int,
+             progress: Callable[[int], None] | None) -> list[_T]:
+    """`task` of every job, in job order: serially, on `executor`, or on a pool of `workers` processes."""
+    results: list[_T | None] = [None] * len(jobs)
     if executor is None and workers == 1:
         for k, job in enumerate(jobs):
-            traces[k] = run_job(job)
+            results[k] = task(job)
             if progress is not None:
                 progress(k + 1)
-    else:
-        own = executor is None
-        if own:  # compile (or load) the numba kernels once here, so forked workers inherit them
-            simulate(text, name, 0, steps=1, robots=min(robots, 2))
-        pool = ProcessPoolExecutor(max_workers=min(workers, len(jobs))) if own else executor
-        try:
-            futures = {pool.submit(run_job, job): k for k, job in enumerate(jobs)}
-            for done, future in enumerate(as_completed(futures), 1):
-                traces[futures[future]] = future.result()
-                if progress is not None:
-                    progress(done)
-        finally:
-            if own:
-                pool.shutdown(cancel_futures=True)
-    meta = {"steps": steps, "robots": robots, "simulator": "pfsm-pymunk"}
-    return TraceSet.from_traces(text, name, traces, meta=meta)  # type: ignore[arg-type]
+        return results  # type: ignore[return-value]
+    own = executor is None
+    if own:  # compile (or load) the numba kernels once here, so forked workers inherit them
+        simulate(jobs[0].fsm, jobs[0].mission, 0, steps=1, robots=min(jobs[0].robots, 2))
+    pool = ProcessPoolExecutor(max_workers=min(workers, len(jobs))) if own else executor
+    try:
+        futures = {pool.submit(task, job): k for k, job in enumerate(jobs)}
+        for done, future in enumerate(as_completed(futures), 1):
+            results[futures[future]] = future.result()
+            if progress is not None:
+                progress(done)
+    finally:
+        if own:
+            pool.shutdown(cancel_futures=True)
+    return results  # type: ignore[return-value]

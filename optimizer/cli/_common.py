@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
+import multiprocessing
 import os
 import sys
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -42,22 +45,54 @@ def parse_key_value(text: str) -> tuple[str, Any]:
     return key, raw
 
 
-def read_fsm_file(path: Path, **parse_options: Any) -> list[tuple[str, FSM]]:
-    """The FSMs of a file, one per line (blank lines and `#` comments skipped), each with its `file:line`.
-
-    Any problem (unreadable file, no FSM, an invalid line) raises one error naming the file and line.
-    """
+def read_fsm_lines(path: Path, **parse_options: Any) -> tuple[list[tuple[str, FSM]], list[str]]:
+    """The FSMs of a file, one per line (blank lines and `#` comments skipped), each with its `file:line`,
+    and a one-line message for each line that does not parse (so the good lines can still run)."""
     try:
         lines = path.read_text().splitlines()
     except OSError as exc:
         raise PfsmError(f"{path}: cannot read ({exc.strerror})") from None
-    out = []
+    fsms, errors = [], []
     for n, line in enumerate(lines, 1):
         if line.strip() and not line.lstrip().startswith("#"):
             try:
-                out.append((f"{path}:{n}", parse_fsm(line, **parse_options)))
+                fsms.append((f"{path}:{n}", parse_fsm(line, **parse_options)))
             except FSMError as exc:
-                raise FSMError(f"{path}:{n}: {exc}") from None
-    if not out:
+                errors.append(f"{path}:{n}: {exc}")
+    if not fsms and not errors:
         raise FSMError(f"{path}: no FSM in the file")
-    return out
+    return fsms, errors
+
+
+def read_fsm_file(path: Path, **parse_options: Any) -> list[tuple[str, FSM]]:
+    """The FSMs of a file, as `read_fsm_lines`; any problem raises one error naming the file and line."""
+    fsms, errors = read_fsm_lines(path, **parse_options)
+    if errors:
+        raise FSMError(errors[0])
+    return fsms
+
+
+@contextlib.contextmanager
+def make_executor(workers: int, scheduler: str | None):
+    """None (serial) for one worker, a process pool for several, a Dask cluster's executor for --scheduler."""
+    if scheduler is not None:
+        try:
+            from distributed import Client
+        except ImportError:
+            raise PfsmError("--scheduler needs Dask: pip install 'pfsm[dask]'") from None
+        try:
+            client = Client(scheduler, timeout=10)
+        except OSError as exc:
+            raise PfsmError(f"--scheduler {scheduler}: cannot connect ({exc})") from None
+        try:
+            yield client.get_executor()
+        finally:
+            client.close()
+    elif workers > 1:
+        # forkserver: workers start from a clean process, safe with the progress display's threads
+        with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("forkserver")) as pool:
+            yield pool
+    elif workers < 1:
+        raise PfsmError(f"--workers must be at least 1, got {workers}")
+    else:
+        yield None

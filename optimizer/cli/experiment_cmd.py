@@ -9,8 +9,7 @@ from typing import Annotated
 import typer
 from rich.table import Table
 
-from optimizer.cli._common import console, err_console, print_json, read_fsm_file
-from optimizer.cli.search_cmd import make_executor
+from optimizer.cli._common import console, err_console, make_executor, print_json, read_fsm_file
 from optimizer.experiments import TARGET_KINDS, PredictionResult, prediction_experiment
 from sim.errors import PfsmError
 from sim.fsm import FSM, parse_fsm

@@ -2,10 +2,7 @@
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
-import multiprocessing
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -22,39 +19,13 @@ from rich.progress import (
 )
 from rich.text import Text
 
-from optimizer.cli._common import console, err_console, parse_key_value, print_json
+from optimizer.cli._common import console, err_console, make_executor, parse_key_value, print_json
 from optimizer.cli._viz import SEARCH_APPLICATION_ID, ConnectOption, RrdOption, SpawnOption, chain, cli_recording
 from optimizer.search import SearchConfig, read_config, search
 from sim.errors import PfsmError
 
 _CONFIG_FIELDS = {f.name for f in dataclasses.fields(SearchConfig)}
 _D = {f.name: f.default for f in dataclasses.fields(SearchConfig)}  # the CLI's defaults are the config's
-
-
-@contextlib.contextmanager
-def make_executor(workers: int, scheduler: str | None):
-    """None (serial) for one worker, a process pool for several, a Dask cluster's executor for --scheduler."""
-    if scheduler is not None:
-        try:
-            from distributed import Client
-        except ImportError:
-            raise PfsmError("--scheduler needs Dask: pip install 'pfsm[dask]'") from None
-        try:
-            client = Client(scheduler, timeout=10)
-        except OSError as exc:
-            raise PfsmError(f"--scheduler {scheduler}: cannot connect ({exc})") from None
-        try:
-            yield client.get_executor()
-        finally:
-            client.close()
-    elif workers > 1:
-        # forkserver: workers start from a clean process, safe with the progress display's threads
-        with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("forkserver")) as pool:
-            yield pool
-    elif workers < 1:
-        raise PfsmError(f"--workers must be at least 1, got {workers}")
-    else:
-        yield None
 
 
 class _RunsPerSecond(ProgressColumn):

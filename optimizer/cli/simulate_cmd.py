@@ -10,8 +10,9 @@ import numpy as np
 import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
+from scipy import stats
 
-from optimizer.cli._common import console, err_console, print_json, read_fsm_file
+from optimizer.cli._common import console, err_console, make_executor, print_json, read_fsm_lines
 from optimizer.cli._viz import (
     SIMULATE_APPLICATION_ID,
     ConnectOption,
@@ -25,24 +26,30 @@ from sim.errors import FSMError, MissionError, PfsmError
 from sim.fsm import emit_fsm, parse_fsm
 
 
-def _read_fsm(text: str | None, file: Path | None) -> str:
-    if (text is None) == (file is None):
-        raise FSMError("give exactly one of --fsm TEXT or --fsm-file FILE")
-    if file is not None:
-        fsms = read_fsm_file(file)
-        if len(fsms) != 1:
-            raise FSMError(f"{file}: holds {len(fsms)} FSMs; give a file with exactly one")
-        return emit_fsm(fsms[0][1])
-    return text  # type: ignore[return-value]
+def _ci95(scores: np.ndarray) -> list[float] | None:
+    """Student-t 95% interval of the mean over the runs (None for a single run)."""
+    n = len(scores)
+    if n < 2:
+        return None
+    half = float(stats.t.ppf(0.975, n - 1) * np.std(scores, ddof=1) / math.sqrt(n))
+    return [float(np.mean(scores)) - half, float(np.mean(scores)) + half]
+
+
+def _progress() -> Progress:
+    return Progress(TextColumn("[progress.description]{task.description}"), BarColumn(), MofNCompleteColumn(),
+                    TimeElapsedColumn(), console=err_console, transient=True)
 
 
 def simulate(
     mission: Annotated[str, typer.Option("--mission", "-m", help="aggregation, foraging or shelter.")],
     fsm: Annotated[str | None, typer.Option("--fsm", help="An AutoMoDe FSM string (quote it).")] = None,
-    fsm_file: Annotated[Path | None, typer.Option("--fsm-file", help="A file holding one FSM string.")] = None,
+    fsm_file: Annotated[Path | None, typer.Option(
+        "--fsm-file", help="A file of FSMs, one per line (`--fsm-config ID` prefixes, blank lines and # comments "
+        "allowed): each is simulated on the same seeds, one row per FSM.")] = None,
     runs: Annotated[int, typer.Option("--runs", "-n", help="Number of runs.")] = 10,
     seed: Annotated[int, typer.Option("--seed", help="Master seed; per-run seeds are spawned from it.")] = 0,
     workers: Annotated[int, typer.Option("--workers", "-j", help="Worker processes.")] = 1,
+    scheduler: Annotated[str | None, typer.Option(help="Dask scheduler address, e.g. tcp://host:8786.")] = None,
     steps: Annotated[int, typer.Option("--steps", help="Control steps per run (0.1 s each).")] = 2500,
     robots: Annotated[int, typer.Option("--robots", help="Robots per run.")] = 20,
     out: Annotated[Path | None, typer.Option("--out", help="Write the traces to this .npz file.")] = None,
@@ -54,27 +61,32 @@ def simulate(
         "--record-runs", help="How many runs (the first ones) --rrd/--spawn/--connect record; each is simulated "
         "once more, with poses.", rich_help_panel="Recording")] = 1,
 ) -> None:
-    """Simulate an FSM: per-run scores, their mean and standard deviation; optionally save the traces."""
+    """Simulate an FSM (per-run scores, mean, std; optionally its traces) or a file of FSMs (a row each)."""
     from sim.missions import get_mission
     from sim.runner import derive_seeds, run_many
 
-    text = _read_fsm(fsm, fsm_file)
-    parsed = parse_fsm(text)
+    if (fsm is None) == (fsm_file is None):
+        raise FSMError("give exactly one of --fsm TEXT or --fsm-file FILE")
     name = get_mission(mission).name
     for option, value, low in (("--runs", runs, 1), ("--workers", workers, 1), ("--steps", steps, 1),
                                ("--robots", robots, 1)):
         if value < low:
             raise MissionError(f"{option} is {value}, must be at least {low}")
     recording = wants_recording(rrd, spawn, connect)
+    if fsm_file is not None:
+        if out is not None or recording:
+            raise PfsmError("--out, --rrd, --spawn and --connect take one FSM: use --fsm")
+        _simulate_file(fsm_file, name, runs, seed, workers, scheduler, steps, robots, as_json)
+        return
+    parsed = parse_fsm(fsm)
     if recording:  # fail on a bad sink before simulating, not after
         check_sink_options(rrd, connect)
         if not 1 <= record_runs <= runs:
             raise MissionError(f"--record-runs is {record_runs}, allowed range 1..{runs} (the number of runs)")
     seeds = derive_seeds(seed, runs)
-    with Progress(TextColumn("[progress.description]{task.description}"), BarColumn(), MofNCompleteColumn(),
-                  TimeElapsedColumn(), console=err_console, transient=True) as progress:
+    with make_executor(workers, scheduler) as executor, _progress() as progress:
         task = progress.add_task(f"simulating {name}", total=runs)
-        traces = run_many(parsed, name, seeds, steps=steps, robots=robots, workers=workers,
+        traces = run_many(parsed, name, seeds, steps=steps, robots=robots, executor=executor,
                           progress=lambda done: progress.update(task, completed=done))
     scores = traces.scores
     if recording:  # rerun is imported only here
@@ -94,7 +106,7 @@ def simulate(
     if as_json:
         print_json({"fsm": emit_fsm(parsed), "mission": name, "steps": steps, "robots": robots,
                     "master_seed": seed, "seeds": [int(s) for s in seeds], "scores": [float(s) for s in scores],
-                    "mean": mean, "std": std, "out": None if out is None else str(out)})
+                    "mean": mean, "std": std, "ci95": _ci95(scores), "out": None if out is None else str(out)})
         return
     console.print(f"{name}: {runs} run(s) of {steps} steps, {robots} robots", highlight=False)
     table = Table()
@@ -108,6 +120,45 @@ def simulate(
     console.print(table)
     if out is not None:
         console.print(f"traces written to {out}", highlight=False)
+
+
+def _simulate_file(path: Path, mission: str, runs: int, seed: int, workers: int, scheduler: str | None,
+                   steps: int, robots: int, as_json: bool) -> None:
+    """Every good line of the file on the same seeds, one row each; bad lines reported, then exit code 2."""
+    from sim.runner import derive_seeds, score_many
+
+    fsms, errors = read_fsm_lines(path)
+    seeds = derive_seeds(seed, runs)
+    rows = []
+    if fsms:
+        with make_executor(workers, scheduler) as executor, _progress() as progress:
+            task = progress.add_task(f"simulating {len(fsms)} FSMs in {mission}", total=len(fsms) * runs)
+            scores = score_many([f for _, f in fsms], mission, seeds, steps=steps, robots=robots,
+                                executor=executor, progress=lambda done: progress.update(task, completed=done))
+        for (where, parsed), row in zip(fsms, scores, strict=True):
+            rows.append({"line": int(where.rsplit(":", 1)[1]), "id": parsed.id, "fsm": emit_fsm(parsed, with_id=False),
+                         "scores": [float(x) for x in row], "mean": float(np.mean(row)),
+                         "std": float(np.std(row, ddof=1)) if runs > 1 else 0.0, "ci95": _ci95(row)})
+    if as_json:
+        print_json({"file": str(path), "mission": mission, "steps": steps, "robots": robots, "master_seed": seed,
+                    "seeds": [int(s) for s in seeds], "fsms": rows, "errors": errors})
+    elif rows:
+        console.print(f"{mission}: {len(rows)} FSM(s) x {runs} run(s) of {steps} steps, {robots} robots, "
+                      f"master seed {seed} (the same seeds for every FSM)", highlight=False)
+        table = Table()
+        for column, justify in (("line", "right"), ("id", "left"), ("mean", "right"), ("std", "right"),
+                                ("95% CI", "right"), ("scores", "left")):
+            table.add_column(column, justify=justify)
+        for row in rows:
+            ci = row["ci95"]
+            table.add_row(str(row["line"]), row["id"] or "", f"{row['mean']:.4g}", f"{row['std']:.4g}",
+                          f"{ci[0]:.4g} .. {ci[1]:.4g}" if ci else "",
+                          " ".join(f"{x:g}" for x in row["scores"]))
+        console.print(table)
+    for message in errors:
+        err_console.print(f"[bold red]error:[/] {message}", highlight=False, markup=True, soft_wrap=True)
+    if errors:
+        raise typer.Exit(2)
 
 
 def register(app: typer.Typer) -> None:
