@@ -18,6 +18,7 @@ from optimizer.racing import paired_worse_p, race_stages
 from optimizer.search import TEST_MASTER, EventLog, SearchConfig, _Entry, _Search, fresh_seeds, read_config, search
 from sim import derive_seeds
 from sim.errors import PfsmError
+from sim.fsm import parse_fsm
 
 # State 2 is never entered (its only way in is a white-floor transition from state 1, which nobody enters):
 # changes confined to state 2 (or 1) are no-ops on every seed.
@@ -223,6 +224,8 @@ def test_resume_after_a_sigkill_mid_race_gives_the_same_result_and_log(tmp_path)
     got = json.loads(resumed.stdout)
     for key in ("best_fsm", "best_mean", "best_test_mean", "budget_used", "iterations", "accepted", "reason"):
         assert got[key] == expected[key]
+    assert got["argos_command"].startswith(f"automode_main -n -c {got['mission']}.argos --seed 1 --fsm-config --nstates")
+    assert parse_fsm(got["argos_command"]).states == parse_fsm(got["best_fsm"]).states
     assert events(out) == events(tmp_path / "whole")  # the log reads as if nothing happened
 
 

@@ -26,6 +26,7 @@ def test_simulate_json_and_traces(tmp_path, capsys):
     assert code == 0
     data = json.loads(out)
     assert data["fsm"] == WALK and data["mission"] == "aggregation" and len(data["scores"]) == 3
+    assert data["argos_command"] == f"automode_main -n -c aggregation.argos --seed 1 --fsm-config {WALK}"
     traces = TraceSet.load(path, fsm=WALK, mission="aggregation")
     assert traces.runs == 3 and traces.robots == 6 and traces.steps == 30
     assert list(traces.scores) == data["scores"] and list(traces.seeds) == data["seeds"]

@@ -9,13 +9,13 @@ import sys
 
 import typer
 
-from optimizer.cli import estimate_cmd, experiment_cmd, fsm_cmd, search_cmd, simulate_cmd
+from optimizer.cli import estimate_cmd, experiment_cmd, export_cmd, fsm_cmd, search_cmd, simulate_cmd
 from optimizer.cli._common import err_console
 from sim.errors import PfsmError
 
 app = typer.Typer(
     name="pfsm",
-    help="Design AutoMoDe-style PFSM swarm controllers: simulate, estimate, search.",
+    help="Design AutoMoDe-style PFSM swarm controllers: simulate, estimate, search, export.",
     rich_markup_mode="rich",
     no_args_is_help=True,
     pretty_exceptions_enable=False,
@@ -26,6 +26,7 @@ simulate_cmd.register(app)
 search_cmd.register(app)
 estimate_cmd.register(app)
 experiment_cmd.register(app)
+export_cmd.register(app)
 
 
 def main(argv: list[str] | None = None) -> None:

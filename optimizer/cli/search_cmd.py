@@ -158,7 +158,10 @@ def search_command(
         err_console.print(f"interrupted: every completed run is saved; resume with: pfsm search --resume {out_dir}",
                           soft_wrap=True, highlight=False)
         raise typer.Exit(130) from None
-    summary = {**dataclasses.asdict(result), "out": str(out_dir), "mission": cfg.mission}
+    from sim.argos import automode_command
+
+    argos = automode_command(result.best_fsm, cfg.mission)
+    summary = {**dataclasses.asdict(result), "out": str(out_dir), "mission": cfg.mission, "argos_command": argos}
     if as_json:
         print_json(summary)
         return
@@ -169,6 +172,8 @@ def search_command(
     console.print(f"budget used {result.budget_used}/{cfg.budget} runs (+{result.test_runs_used} test runs), "
                   f"{result.iterations} iterations, {result.accepted} improvements, ranker {result.estimator}; "
                   f"stopped: {result.reason}; log in {out_dir}/events.jsonl", highlight=False)
+    console.print(f"in ARGoS: pfsm export argos -m {cfg.mission} -o {cfg.mission}.argos, then", highlight=False)
+    console.print(f"  {argos}", highlight=False, soft_wrap=True)
     if result.reason == "time limit":
         console.print(f"continue with: pfsm search --resume {out_dir}", highlight=False)
 

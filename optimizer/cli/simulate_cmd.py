@@ -104,7 +104,10 @@ def simulate(
         except OSError as exc:
             raise PfsmError(f"{out}: cannot write ({exc.strerror})") from None
     if as_json:
-        print_json({"fsm": emit_fsm(parsed), "mission": name, "steps": steps, "robots": robots,
+        from sim.argos import automode_command
+
+        print_json({"fsm": emit_fsm(parsed), "argos_command": automode_command(parsed, name),
+                    "mission": name, "steps": steps, "robots": robots,
                     "master_seed": seed, "seeds": [int(s) for s in seeds], "scores": [float(s) for s in scores],
                     "mean": mean, "std": std, "ci95": _ci95(scores), "out": None if out is None else str(out)})
         return
@@ -125,6 +128,7 @@ def simulate(
 def _simulate_file(path: Path, mission: str, runs: int, seed: int, workers: int, scheduler: str | None,
                    steps: int, robots: int, as_json: bool) -> None:
     """Every good line of the file on the same seeds, one row each; bad lines reported, then exit code 2."""
+    from sim.argos import automode_command
     from sim.runner import derive_seeds, score_many
 
     fsms, errors = read_fsm_lines(path)
@@ -137,6 +141,7 @@ def _simulate_file(path: Path, mission: str, runs: int, seed: int, workers: int,
                                 executor=executor, progress=lambda done: progress.update(task, completed=done))
         for (where, parsed), row in zip(fsms, scores, strict=True):
             rows.append({"line": int(where.rsplit(":", 1)[1]), "id": parsed.id, "fsm": emit_fsm(parsed, with_id=False),
+                         "argos_command": automode_command(parsed, mission),
                          "scores": [float(x) for x in row], "mean": float(np.mean(row)),
                          "std": float(np.std(row, ddof=1)) if runs > 1 else 0.0, "ci95": _ci95(row)})
     if as_json:
