@@ -19,7 +19,7 @@ DEMO_FSM := --nstates 3 --s0 0 --rwm0 15 --n0 4 --n0x0 1 --c0x0 4 --p0x0 9 --w0x
 	--w0x1 3.88 --n0x2 1 --c0x2 5 --p0x2 0.65 --n0x3 1 --c0x3 2 --p0x3 0.13 --s1 1 --n1 1 --n1x0 1 --c1x0 4 --p1x0 6 \
 	--w1x0 2.09 --s2 0 --rwm2 53 --n2 4 --n2x0 0 --c2x0 0 --p2x0 0.35 --n2x1 0 --c2x1 1 --p2x1 0.82 --n2x2 1 --c2x2 3 \
 	--p2x2 6 --w2x2 5.73 --n2x3 0 --c2x3 2 --p2x3 0.42
-DEMO_ARGS := --mission foraging --budget 120 --runs 10 --top-k 3 --neighbours 20 --test-runs 10 --workers 2 --seed 1
+DEMO_ARGS := --mission foraging --budget 120 --runs 10 --top-k 3 --invisible-slots 1 --neighbours 20 --test-runs 10 --workers 2 --seed 1
 
 run: $(STAMP)
 	rm -rf runs/demo

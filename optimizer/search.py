@@ -68,7 +68,7 @@ class SearchConfig:
     estimator: str = "dwis"  # an estimator name, or a ranker in RANKERS
     estimator_options: dict[str, Any] = field(default_factory=dict)
     rank_by: str = "ei"  # see RANK_BY: expected gain, probability of improvement, lower bound, point delta
-    invisible_slots: int = 3  # of the top-k, kept for candidates the estimator cannot see
+    invisible_slots: int = 3  # of the top-k, kept for candidates the estimator cannot see (at most top_k - 1)
     invisible_ranker: str = "random"  # or an estimator that sees behaviour changes, e.g. "model"
     race_first: int = 2  # seeds of a race's first stage (0: no racing, every candidate on all --runs)
     race_alpha: float = 0.5  # level of the paired test that drops a candidate (0.5: as soon as it is behind)
@@ -517,7 +517,8 @@ class _Search:
                                strict=True):
                 info[i]["blind_prediction"] = float(pred.value)
             blind = sorted(blind, key=lambda i: (-info[i]["blind_prediction"], i))
-        n_blind = min(c.invisible_slots, len(blind), k)
+        # the estimator keeps at least one slot whenever it sees a candidate: it is the point of the loop
+        n_blind = min(c.invisible_slots, len(blind), k - 1 if seen else k)
         n_seen = min(k - n_blind, len(seen))
         n_blind = min(k - n_seen, len(blind))  # a pool with too few candidates leaves its slots to the other
         return info, [(i, "visible") for i in seen[:n_seen]] + [(i, "invisible") for i in blind[:n_blind]]

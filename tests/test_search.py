@@ -224,7 +224,8 @@ def test_resume_after_a_sigkill_mid_race_gives_the_same_result_and_log(tmp_path)
     got = json.loads(resumed.stdout)
     for key in ("best_fsm", "best_mean", "best_test_mean", "budget_used", "iterations", "accepted", "reason"):
         assert got[key] == expected[key]
-    assert got["argos_command"].startswith(f"automode_main -n -c {got['mission']}.argos --seed 1 --fsm-config --nstates")
+    argos = f"automode_main -n -c {got['mission']}.argos --seed 1 --fsm-config --nstates"
+    assert got["argos_command"].startswith(argos)
     assert parse_fsm(got["argos_command"]).states == parse_fsm(got["best_fsm"]).states
     assert events(out) == events(tmp_path / "whole")  # the log reads as if nothing happened
 
@@ -286,6 +287,16 @@ def test_cli_summary_and_toml_config(tmp_path):
     bad = subprocess.run([*PFSM, "search", "--config", str(tmp_path / "missing.toml")], capture_output=True,
                          text=True)
     assert bad.returncode == 2 and bad.stderr.count("\n") == 1
+
+
+def test_the_estimator_keeps_a_slot_even_when_the_invisible_share_asks_for_all(tmp_path):
+    config = SearchConfig(**{**SMALL, "budget": 40, "top_k": 2, "invisible_slots": 5, "neighbours": 10})
+    search(config, tmp_path)
+    hoods = [e for e in events(tmp_path) if e["event"] == "neighbourhood"]
+    assert hoods
+    for e in hoods:
+        if any(c["evidence"] == "visible" for c in e["candidates"]):
+            assert "visible" in e["slots"]
 
 
 def test_slots_rank_visible_candidates_by_expected_gain_and_keep_a_share_for_the_invisible(tmp_path):
