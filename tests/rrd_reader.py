@@ -75,3 +75,77 @@ def load_rrd(path: str | Path) -> Rrd:
                     entity.columns[name].append(value)
     return Rrd([r.recording_id for r in recordings], [r.application_id for r in recordings],
                len(reader.blueprints()), dict(entities))
+
+
+@dataclass
+class View:
+    """One view of a blueprint: its class ("2D", "Graph", "TimeSeries", ...), name, origin, content
+    query, and its properties (archetype -> component -> value, e.g. "TimeAxis" -> "TimeAxis:view_range")."""
+
+    kind: str
+    name: str | None
+    origin: str
+    contents: list[str]
+    properties: dict[str, dict[str, Any]] = field(default_factory=lambda: defaultdict(dict))
+
+    def shows(self, path: str) -> bool:
+        """Whether the content query takes entity `path` (rules "+ pattern" / "- pattern", `$origin`,
+        a trailing "/**" for the subtree; exclusions win)."""
+        path = "/" + path.strip("/")
+        taken = False
+        for rule in self.contents:
+            rule = rule.strip()
+            sign, pattern = (rule[0], rule[1:].strip()) if rule[:1] in "+-" else ("+", rule)
+            pattern = "/" + pattern.replace("$origin", self.origin).strip("/")
+            if pattern.endswith("/**"):
+                base = pattern[:-3] or "/"
+                hit = path == base or path.startswith(base.rstrip("/") + "/")
+            else:
+                hit = path == pattern
+            if hit and sign == "-":
+                return False
+            taken |= hit
+        return taken
+
+
+@dataclass
+class Blueprint:
+    views: list[View]
+    panels: dict[str, dict[str, Any]]  # "time_panel" / "blueprint_panel" / ... -> component -> value
+
+    def showing(self, path: str) -> list[View]:
+        return [v for v in self.views if v.shows(path)]
+
+
+def _blueprint_chunks(reader: RrdReader, which: int | None) -> list[Any]:
+    """The chunks of the `which`-th blueprint store, or of the last one sent (the latest row ids)."""
+    stores = [list(reader.stream(store=s)) for s in reader.blueprints()]
+    if which is not None:
+        return stores[which]
+    return max(stores, key=lambda chunks: max(max(c.to_record_batch().column("rerun.controls.RowId").to_pylist())
+                                              for c in chunks))
+
+
+def load_blueprint(path: str | Path, which: int | None = None) -> Blueprint:
+    """A blueprint of the file (the last one sent, unless `which` picks one): its views and panels."""
+    reader = RrdReader(path)
+    values: dict[str, dict[str, Any]] = defaultdict(dict)  # blueprint entity -> component -> last value
+    for chunk in _blueprint_chunks(reader, which):
+        batch = chunk.to_record_batch()
+        for name in batch.schema.names:
+            if ":" in name:
+                values[chunk.entity_path.lstrip("/")][name] = batch.column(name).to_pylist()[-1]
+    views = {}
+    for entity, comps in values.items():
+        if entity.startswith("view/") and entity.count("/") == 1:
+            origin = "/" + comps["ViewBlueprint:space_origin"][0].strip("/")
+            contents = values.get(f"{entity}/ViewContents", {}).get("ViewContents:query", ["$origin/**"])
+            name = comps.get("ViewBlueprint:display_name")
+            views[entity] = View(comps["ViewBlueprint:class_identifier"][0], name[0] if name else None, origin,
+                                 contents)
+    for entity, comps in values.items():
+        owner, _, archetype = entity.rpartition("/")
+        if owner in views and archetype != "ViewContents":
+            views[owner].properties[archetype].update(comps)
+    panels = {e: c for e, c in values.items() if e.endswith("_panel")}
+    return Blueprint(list(views.values()), panels)

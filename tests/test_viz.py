@@ -18,7 +18,7 @@ from sim.missions import get_mission
 from sim.trace import Trace
 from tests.rrd_reader import load_rrd
 from viz import close_recording, open_recording, record_run, run_blueprint, state_labels
-from viz.arena import floor_image
+from viz.arena import OUTSIDE_COLOUR, floor_image
 from viz.run import graph_layout
 
 FSM3 = ("--nstates 3 --s0 0 --rwm0 5 --n0 2 --n0x0 0 --c0x0 5 --p0x0 0.25 --n0x1 1 --c0x1 0 --p0x1 0.5 "
@@ -39,6 +39,13 @@ def hand_trace(seed: int = 0, poses: bool = True) -> Trace:
                  ground=np.full((R, T), 1, np.uint8), score=float(objective[-1]), objective=objective,
                  reward=np.diff(objective, prepend=0.0),
                  poses=np.concatenate([xy, theta], axis=2).astype(np.float32) if poses else None, seed=seed)
+
+
+def overlapping(boxes: list[tuple[float, float, float, float]]) -> list[tuple[int, int]]:
+    """Pairs of (x0, y0, x1, y1) boxes that overlap."""
+    return [(a, b) for a in range(len(boxes)) for b in range(a + 1, len(boxes))
+            if boxes[a][0] < boxes[b][2] and boxes[b][0] < boxes[a][2] and boxes[a][1] < boxes[b][3]
+            and boxes[b][1] < boxes[a][3]]
 
 
 def rerun_cli(*args: str) -> subprocess.CompletedProcess:
@@ -80,20 +87,19 @@ def test_run_recording_reads_back_with_entities_rows_and_state_ids(tmp_path):
         assert np.allclose(np.ravel(plot.columns["Scalars:scalars"]), getattr(trace, name))
     counts = np.array(rrd["run/plots/state_counts"].columns["Scalars:scalars"])
     assert counts.shape == (T, 3) and (counts.sum(axis=1) == R).all()
-    assert np.array_equal(np.array(rrd["run/robot_state"].columns["Scalars:scalars"]), trace.state.T)
 
     graph = rrd["run/fsm"]
     assert graph.rows["step"] == T
-    first = graph.columns["GraphNodes:labels"][0][:3]
-    assert first == [f"{labels[k]}: {int((trace.state[:, 0] == k).sum())}" for k in range(3)]
+    first = graph.columns["GraphNodes:labels"][0][:3]  # name and count over a dot per robot: grows with it
+    counts0 = [int((trace.state[:, 0] == k).sum()) for k in range(3)]
+    assert first == [f"{labels[k]}: {c}\n" + "•" * c for k, c in enumerate(counts0)]
     edges = graph.static["GraphEdges:edges"]
     assert {"first": "s0", "second": "s0:t0"} in edges and {"first": "s0:t1", "second": "s2"} in edges
+    assert graph.static["GraphNodes:show_labels"] == [True]
 
-    for i in range(R):  # one lane per robot, one row per state change (and t = 0)
-        lane = rrd[f"run/state_timeline/r{i:02d}"]
-        changes = np.flatnonzero(np.r_[True, trace.state[i, 1:] != trace.state[i, :-1]])
-        assert lane.times["step"] == changes.tolist()
-        assert [s[0] for s in lane.columns["StateChange:state"]] == [labels[s] for s in trace.state[i, changes]]
+    lanes = rrd["run/robot_states"]  # one entity, a lane (instance) per robot, one row per segment start
+    assert all(len(row) == R for row in lanes.columns["StateChange:state"])
+    assert lanes.times["step"][0] == 0 and lanes.times["step"] == sorted(lanes.times["step"])
 
     arena = rrd["run/arena"]
     assert arena.static["Transform3D:scale"] == [[1.0, -1.0, 1.0]]  # drawn with +y up
@@ -136,19 +142,21 @@ def test_floor_image_paints_patches_and_is_transparent_outside_the_walls():
     assert tuple(pixel(0.75, 0.0)) == (35, 35, 35, 255)  # food: black
     assert tuple(pixel(0.0, -0.9)) == (235, 235, 235, 255)  # nest: white
     assert tuple(pixel(0.0, 0.5)) == (135, 135, 135, 255)  # gray floor
-    assert pixel(1.24, 0.0)[3] == 0 and pixel(0.95, -0.95)[3] == 0  # beyond the walls (apothem 1.231)
-    assert pixel(1.2, 0.0)[3] == 255
+    outside = (*OUTSIDE_COLOUR, 255)  # beyond the walls (apothem 1.231): the view's background, not black
+    assert tuple(pixel(1.24, 0.0)) == outside and tuple(pixel(0.95, -0.95)) == outside
+    assert tuple(pixel(1.2, 0.0)) != outside
 
 
 def test_graph_layout_separates_parallel_transitions():
     fsm = parse_fsm("--nstates 2 --s0 0 --rwm0 5 --n0 2 --n0x0 0 --c0x0 5 --p0x0 0.2 --n0x1 0 --c0x1 0 --p0x1 0.3 "
                     "--s1 1 --n1 1 --n1x0 0 --c1x0 5 --p1x0 0.1")
-    ids, positions, labels, edges = graph_layout(fsm)
-    assert ids == ["s0", "s1", "s0:t0", "s0:t1", "s1:t0"]
-    assert labels == ["fixed prob. β=0.2", "black floor β=0.3", "fixed prob. β=0.1"]
-    assert len(set(positions)) == len(positions)
-    assert edges == [("s0", "s0:t0"), ("s0:t0", "s1"), ("s0", "s0:t1"), ("s0:t1", "s1"),
-                     ("s1", "s1:t0"), ("s1:t0", "s0")]
+    layout = graph_layout(fsm)
+    assert layout.ids == ["s0", "s1", "s0:t0", "s0:t1", "s1:t0"]
+    assert layout.labels[2:] == ["fixed prob. β=0.2", "black floor β=0.3", "fixed prob. β=0.1"]
+    assert layout.labels[0].format(7) == "s0 exploration: 7"
+    assert not overlapping(layout.boxes())
+    assert layout.edges == [("s0", "s0:t0"), ("s0:t0", "s1"), ("s0", "s0:t1"), ("s0:t1", "s1"),
+                            ("s1", "s1:t0"), ("s1:t0", "s0")]
 
 
 def test_without_a_sink_nothing_is_recorded_and_rerun_is_not_imported():
@@ -175,3 +183,81 @@ def test_recordings_from_worker_processes_stay_separate(tmp_path):
         expected = hand_trace(seed)
         assert np.allclose(np.array(rrd["run/arena/robots"].columns["Points2D:positions"]), expected.poses[:, :, :2])
         assert rrd["run/arena/robots"].rows["step"] == T  # nothing from another worker's run
+
+
+FSM455 = Path(__file__).with_name("data").joinpath("chocolate_foraging_elites.txt").read_text().splitlines()[0]
+
+
+SAFE_GLYPHS = {chr(c) for c in range(32, 127)} | {chr(c) for c in range(0x391, 0x3CA)} | set("•→↑\n")
+
+
+def shown_entities(rrd) -> list[str]:
+    """Entities that hold something to draw (not only an annotation context or recording properties)."""
+    return [p for p, e in rrd.entities.items() if not p.startswith("/__properties")
+            and any(not c.startswith("AnnotationContext:") for c in [*e.static, *e.columns])]
+
+
+def label_boxes(rrd, prefix: str) -> list[tuple[float, float, float, float]]:
+    """The FSM graph's label boxes as the viewer gets them: the logged positions, and for each node the
+    room a label needs (`label_size`) at its largest over the run."""
+    from viz.run import label_size
+
+    graph = rrd[f"{prefix}/fsm"]
+    sizes = np.array([[label_size(text) for text in row] for row in graph.columns["GraphNodes:labels"]]).max(axis=0)
+    return [(x - w / 2, y - h / 2, x + w / 2, y + h / 2)
+            for (x, y), (w, h) in zip(graph.static["GraphNodes:positions"], sizes, strict=True)]
+
+
+def test_a_run_of_fsm_455_opens_on_plots_that_do_not_lie_and_a_legible_graph(tmp_path):
+    """FSM 455 (5 states, 11 transitions) in the shelter, whose light stands outside the walls."""
+    from tests.rrd_reader import load_blueprint
+    from viz import record_simulations
+
+    rec = open_recording(tmp_path / "run.rrd")
+    record_simulations(rec, FSM455, "shelter", [1], steps=120, robots=20)
+    close_recording(rec)
+    rrd, blueprint = load_rrd(tmp_path / "run.rrd"), load_blueprint(tmp_path / "run.rrd")
+
+    for name in ("reward", "objective"):  # 0/1 rewards keep their height when steps share a pixel
+        assert rrd[f"run/plots/{name}"].static["SeriesLines:aggregation_policy"] == [3], name  # 3 = Max
+    timed = [v for v in blueprint.views if v.kind in ("TimeSeries", "StateTimeline")]
+    assert len(timed) == 4
+    for view in timed:  # the whole run, not a window around the cursor
+        assert view.properties["TimeAxis"]["TimeAxis:view_range"] == [{"start": None, "end": None}], view.name
+    for path in shown_entities(rrd):
+        assert blueprint.showing(path), f"{path} is in no view"
+    assert blueprint.panels["time_panel"]["TimePanelBlueprint:timeline"] == ["step"]
+
+    boxes = label_boxes(rrd, "run")
+    assert len(boxes) == 5 + 11 and not overlapping(boxes)
+    (gx0, gx1), (gy0, gy1) = next(v for v in blueprint.views if v.kind == "Graph").properties[
+        "VisualBounds2D"]["VisualBounds2D:range"][0].values()
+    assert all(gx0 <= b[0] and b[2] <= gx1 and gy0 <= b[1] and b[3] <= gy1 for b in boxes)  # none clipped
+    labels = rrd["run/fsm"].columns["GraphNodes:labels"][0]
+    assert labels[1].startswith("s1 exploration: ") and labels[4].startswith("s4 exploration: ")
+
+    # the viewer panics on a glyph its font (Inter) lacks, e.g. "█": labels keep to Latin, Greek, arrows, "•"
+    texts = [t for row in rrd["run/fsm"].columns["GraphNodes:labels"] for t in row]
+    texts += rrd["run/arena/legend"].static["Points2D:labels"] + rrd["run/robot_states"].static[
+        "StateConfiguration:labels"] + rrd["run/arena/light"].static["Points2D:labels"]
+    assert set("".join(texts)) <= SAFE_GLYPHS, set("".join(texts)) - SAFE_GLYPHS
+
+    arena = next(v for v in blueprint.views if v.kind == "2D")
+    (ax0, ax1), (ay0, ay1) = arena.properties["VisualBounds2D"]["VisualBounds2D:range"][0].values()
+    light = rrd["run/arena/light"].static["Points2D:positions"][0]
+    legend = rrd["run/arena/legend"]
+    assert legend.static["Points2D:labels"] == state_labels(parse_fsm(FSM455, max_states=None))
+    for x, y in [light, *legend.static["Points2D:positions"]]:  # drawn +y up: view y = -y
+        assert ax0 < x < ax1 and ay0 < -y < ay1
+
+
+def test_lanes_show_each_robots_majority_state_per_window():
+    from viz.run import segments
+
+    state = np.array([[0, 1, 0, 1, 1, 1, 2, 2, 2, 2],   # flips, then settles in 1, then 2
+                      [2, 2, 2, 2, 2, 2, 2, 2, 2, 2]])
+    starts, major = segments(state, 3, window=3)
+    assert starts.tolist() == [0, 3, 6]
+    assert major.tolist() == [[0, 2], [1, 2], [2, 2]]  # windows [0 1 0] [1 1 1] [2 2 2] [2]
+    starts, major = segments(np.zeros((2, 7), dtype=np.int8), 2, window=3)
+    assert starts.tolist() == [0] and major.tolist() == [[0, 0]]  # no change: one segment

@@ -14,9 +14,10 @@ from typer.testing import CliRunner
 from optimizer.cli import app
 from optimizer.search import SearchConfig, search
 from sim.trace import TraceSet
-from tests.rrd_reader import load_rrd
-from tests.test_viz import FSM3, hand_trace
+from tests.rrd_reader import load_blueprint, load_rrd
+from tests.test_viz import FSM3, hand_trace, shown_entities
 from viz import SearchRecorder, close_recording, open_recording
+from viz.search import PLOT_H, PLOT_W, SCATTER_BOUNDS
 
 # Tiny but real: a population start (with drops), sideways moves, two restarts (patience 1), an
 # improvement, a no-move, complete measurements of visible candidates, test scores; then the budget ends.
@@ -78,14 +79,20 @@ def test_search_recording_reads_back_and_does_not_change_the_search(tmp_path):
     complete = [e for e in log if e["event"] == "measure" and e["role"] == "candidate" and e["runs"] == config.runs]
     candidates = np.ravel(rrd["search/scores/candidates"].columns["Scalars:scalars"]).tolist()
     assert candidates == [e["mean"] for e in complete]
-    assert rrd["search/estimate_vs_measured/plot"].static["Transform3D:scale"] == [[1.0, -1.0, 1.0]]
+    # the plot's transform maps every point into the fixed frame, drawn +y up (the view's y points down)
+    transform = rrd["search/estimate_vs_measured/plot"].static
+    (sx, sy, _), (tx, ty, _) = transform["Transform3D:scale"][0], transform["Transform3D:translation"][0]
+    assert sx > 0 > sy
+    framed = np.array(points) * [sx, sy] + [tx, ty]
+    assert (framed[:, 0] > 0).all() and (framed[:, 0] < PLOT_W).all()
+    assert (framed[:, 1] < 0).all() and (framed[:, 1] > -PLOT_H).all()
     # the neighbourhood chart: the visible candidates' predicted gains, largest first, once per iteration
     bars = rrd["search/neighbourhood/predictions"]
     assert bars.rows["iteration"] == recorded.iterations == kinds.count("neighbourhood")
     for values, e in zip(bars.columns["BarChart:values"], [e for e in log if e["event"] == "neighbourhood"],
                          strict=True):
         gains = sorted((c["delta"] for c in e["candidates"] if c["evidence"] == "visible"), reverse=True)
-        assert np.ravel(values[0]["buffer"]).tolist() == gains
+        assert np.ravel(values[0]["buffer"]).tolist() == gains[:2 * config.top_k]  # the contenders
     # the decision log says which mutation was accepted and why; drops, restarts, tests, end
     texts = [t[0] for t in rrd["search/log"].columns["TextLog:text"]]
     accepted = [t for t in texts if "ACCEPTED" in t]
@@ -112,9 +119,11 @@ def test_search_recording_reads_back_and_does_not_change_the_search(tmp_path):
             replayed.append(latest[e["fsm"]])
     for k, run in enumerate(recorder.replays):
         robots = rrd[f"search/accepted/{k}/arena/robots"]
+        # every step on the replay's timelines, and its last step once more on the search's
         assert robots.rows == {f"accepted_{k}_step": config.steps, f"accepted_{k}_time": config.steps,
-                               "replay_step": config.steps}
-        assert np.array_equal(np.array(robots.columns["Points2D:class_ids"]), run.trace.state.T)
+                               "replay_step": config.steps, "simulations": 1, "iteration": 1}
+        ids = np.array(robots.columns["Points2D:class_ids"])
+        assert np.array_equal(ids[:-1], run.trace.state.T) and np.array_equal(ids[-1], run.trace.state[:, -1])
         assert run.score == replayed[k]  # poses recorded, the same run as the search's on that seed
     done = subprocess.run([sys.executable, "-m", "rerun", "rrd", "verify", str(tmp_path / "search.rrd")],
                           capture_output=True, text=True, timeout=60)
@@ -205,7 +214,10 @@ def test_recorder_on_scripted_events_logs_decisions_scatter_and_replays(tmp_path
     assert rrd.blueprints == 5  # the first layout, then one more tab after each replay
     for k in range(4):
         assert rrd[f"search/accepted/{k}/arena/robots"].rows == {f"accepted_{k}_step": T, f"accepted_{k}_time": T,
-                                                                 "replay_step": T}
+                                                                 "replay_step": T, "simulations": 1, "iteration": 1}
+        # the last step is shown on the search's timelines from their start: its tab is never empty there
+        assert rrd[f"search/accepted/{k}/arena/robots"].times["simulations"] == [0]
+        assert rrd[f"search/accepted/{k}/fsm"].times["iteration"] == [0]
         assert rrd[f"search/accepted/{k}/fsm"].rows[f"accepted_{k}_step"] == T
     # the scatter: visible candidates on all seeds only (not a race's first stage, a drop, or a flat/invisible one)
     points = rrd["search/estimate_vs_measured/plot/points"]
@@ -223,6 +235,10 @@ def test_recorder_on_scripted_events_logs_decisions_scatter_and_replays(tmp_path
     assert bars.times["iteration"] == [1, 2, 3]
     assert [np.ravel(v[0]["buffer"]).tolist() for v in bars.columns["BarChart:values"]] == [[1.0, 0.5, -1.0], [-0.2],
                                                                                            []]
+    assert np.ravel(bars.columns["BarChart:abscissa"][0][0]["buffer"]).tolist() == [0.5, 1.5, 2.5]  # ranks 1..3
+    ranking = rrd["search/neighbourhood/ranking"].columns["TextDocument:text"]  # the bars' names
+    assert "| 1 | +1 | 80 | visible | m8 |" in ranking[0][0] and "| 3 | -1 | 70 |  | m7 |" in ranking[0][0]
+    assert "also raced (not visible, or not in the top): m9 [invisible]" in ranking[0][0]
     ess = rrd["search/neighbourhood/ess"]  # in the same order; none in iteration 2 (an ESS missing)
     assert ess.times["iteration"] == [1, 3]
     assert np.ravel(ess.columns["BarChart:values"][0][0]["buffer"]).tolist() == [80.0, 60.0, 70.0]
@@ -252,6 +268,32 @@ def test_recorder_on_scripted_events_logs_decisions_scatter_and_replays(tmp_path
     assert texts[-1].startswith("search ended (budget): best 2.8 on the search seeds, 2.25 on fresh test seeds")
     result = rrd["search/result"].columns["TextDocument:text"][-1][0]
     assert fsm[8] in result and "| best | 2.8 | 2.25 |" in result and "| start | 2 | 1.5 |" in result
+
+    # the layout opens on the story: search views on `simulations`, whole ranges, every entity in a view
+    blueprint = load_blueprint(tmp_path / "s.rrd")
+    assert blueprint.panels["time_panel"]["TimePanelBlueprint:timeline"] == ["simulations"]
+    assert blueprint.panels["time_panel"]["TimePanelBlueprint:play_state"] == [3]  # following: opens at the end
+    for path in shown_entities(rrd):
+        assert blueprint.showing(path), f"{path} is in no view"
+    for view in blueprint.views:
+        if view.kind in ("TimeSeries", "StateTimeline"):
+            assert view.properties["TimeAxis"]["TimeAxis:view_range"] == [{"start": None, "end": None}], view.name
+    # each replay's arena and graph have rows on the search's timeline (its last step): no switch needed
+    for k in range(4):
+        for part in ("arena/robots", "arena/headings", "fsm"):
+            assert rrd[f"search/accepted/{k}/{part}"].rows["simulations"] == 1
+        assert any(v.kind == "2D" and v.shows(f"search/accepted/{k}/arena/robots") for v in blueprint.views)
+    scatter = next(v for v in blueprint.views if v.origin == "/search/estimate_vs_measured")
+    assert scatter.properties["VisualBounds2D"]["VisualBounds2D:range"] == [
+        {"x_range": list(SCATTER_BOUNDS[0]), "y_range": list(SCATTER_BOUNDS[1])}]  # fixed: no rescaling
+    assert set(rrd["search/estimate_vs_measured/frame/legend"].static["Points2D:labels"]) >= {
+        "this iteration", "earlier iterations"}
+    log_view = next(v for v in blueprint.views if v.kind == "TextLog")  # room for the message body
+    columns = log_view.properties["TextLogColumns"]["TextLogColumns:text_log_columns"]
+    assert {"kind": 1, "visible": False} in columns  # the entity path column is hidden
+    # best is drawn as a wide translucent band under the thin current line
+    current_width = rrd["search/scores/current"].static["SeriesLines:widths"][0]
+    assert rrd["search/scores/best"].static["SeriesLines:widths"][0] > 3 * current_width
 
 
 def test_recorder_on_an_initial_fsm_an_oracle_and_a_pause(tmp_path):

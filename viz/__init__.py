@@ -3,7 +3,7 @@
     from viz import open_recording, close_recording, record_run, run_blueprint, SearchRecorder
 
     rec = open_recording("run.rrd")              # or spawn=True, connect="rerun+http://host:9876/proxy"
-    rec.send_blueprint(run_blueprint())
+    rec.send_blueprint(run_blueprint(fsm=fsm, mission="foraging"))    # frames the graph and the arena
     record_run(rec, fsm, "foraging", simulate(fsm, "foraging", 1, record_poses=True))
     close_recording(rec)
 

@@ -25,6 +25,9 @@ FLOOR_RESOLUTION = 0.01  # metres per floor-image pixel
 WALL_COLOUR = (70, 50, 40)
 LIGHT_COLOUR = (255, 210, 0)
 MIRROR_Y = (1.0, -1.0, 1.0)  # +y up in rerun's y-down 2-D views
+OUTSIDE_COLOUR = (62, 66, 76)  # view background beyond the walls: a blue-grey no floor patch has
+LIGHT_RADIUS = 0.05
+LEGEND_COLUMNS, LEGEND_ROW = 3, 0.14  # colour legend under the arena: 3 entries a row, rows 14 cm apart
 
 
 def arena_of(mission: str | Mission | Arena) -> Arena:
@@ -59,7 +62,8 @@ def _inside_border(arena: Arena, x: npt.NDArray[np.float64], y: npt.NDArray[np.f
 
 @functools.lru_cache(maxsize=8)  # arenas are frozen dataclasses: a search draws the same one again and again
 def floor_image(arena: Arena, resolution: float = FLOOR_RESOLUTION) -> tuple[npt.NDArray[np.uint8], float, float]:
-    """RGBA raster of the floor (transparent outside the border) and the (x, y) of its pixel (0, 0) corner.
+    """RGBA raster of the floor (OUTSIDE_COLOUR beyond the border: the viewer draws transparent pixels
+    black) and the (x, y) of its pixel (0, 0) corner.
 
     Row r covers y in [y0 + r res, y0 + (r + 1) res]; column c covers x likewise. Read-only (cached).
     """
@@ -69,9 +73,9 @@ def floor_image(arena: Arena, resolution: float = FLOOR_RESOLUTION) -> tuple[npt
     x0 = y0 = -half
     centres = x0 + (np.arange(n) + 0.5) * resolution
     x, y = np.meshgrid(centres, centres)  # rows index y, columns index x
-    rgba = np.zeros((n, n, 4), dtype=np.uint8)
-    rgba[..., :3] = grey_to_rgb(arena.floor_at(x, y))[..., None]
-    rgba[..., 3] = np.where(_inside_border(arena, x, y), 255, 0)
+    rgba = np.full((n, n, 4), 255, dtype=np.uint8)
+    rgba[..., :3] = np.where(_inside_border(arena, x, y)[..., None], grey_to_rgb(arena.floor_at(x, y))[..., None],
+                             np.array(OUTSIDE_COLOUR, dtype=np.uint8))
     rgba.flags.writeable = False
     return rgba, x0, y0
 
@@ -97,9 +101,36 @@ def log_arena(rec: rr.RecordingStream, root: str, arena: Arena) -> None:
                 static=True)
     if arena.light is not None:
         (lx, ly, lz), intensity = arena.light.position, arena.light.intensity
-        rec.log(f"{root}/light", rr.Points2D([(lx, ly)], radii=[0.05], colors=[LIGHT_COLOUR],
+        rec.log(f"{root}/light", rr.Points2D([(lx, ly)], radii=[LIGHT_RADIUS], colors=[LIGHT_COLOUR],
                                              labels=[f"light (z {lz:g} m, intensity {intensity:g})"],
                                              draw_order=40.0), static=True)
+
+
+def arena_extent(arena: Arena) -> tuple[float, float, float, float]:
+    """(xmin, xmax, ymin, ymax) of everything drawn: walls and the light (which may stand outside them)."""
+    pts = [c for w in arena.walls for c in w.corners()] or [(-1.0, -1.0), (1.0, 1.0)]
+    if arena.light is not None:
+        lx, ly, _ = arena.light.position
+        pts += [(lx - LIGHT_RADIUS, ly - LIGHT_RADIUS), (lx + LIGHT_RADIUS, ly + LIGHT_RADIUS)]
+    xy = np.asarray(pts, dtype=np.float64)
+    return float(xy[:, 0].min()), float(xy[:, 0].max()), float(xy[:, 1].min()), float(xy[:, 1].max())
+
+
+def legend_positions(arena: Arena, n: int) -> list[tuple[float, float]]:
+    """Where the n entries of the colour legend go: rows of LEGEND_COLUMNS under the arena (arena coordinates)."""
+    x0, x1, y0, _ = arena_extent(arena)
+    step = (x1 - x0) / LEGEND_COLUMNS
+    return [(x0 + step * (k % LEGEND_COLUMNS + 0.5), y0 - LEGEND_ROW * (k // LEGEND_COLUMNS + 0.6)) for k in range(n)]
+
+
+def view_bounds(arena: Arena, legend: int = 0) -> tuple[tuple[float, float], tuple[float, float]]:
+    """(x_range, y_range) of a 2-D view showing the whole arena, its light and a legend of `legend` entries,
+    in the view's own space (y mirrored, see MIRROR_Y)."""
+    x0, x1, y0, y1 = arena_extent(arena)
+    rows = -(-legend // LEGEND_COLUMNS)
+    y0 -= LEGEND_ROW * (rows + 0.3) if rows else 0.0
+    m = 0.04
+    return (x0 - m, x1 + m), (-y1 - m, -y0 + m)
 
 
 def describe_arena(arena: Any) -> str:

@@ -1,76 +1,178 @@
-"""Default layouts, so a recording opens with arena, FSM graph, timelines and plots side by side."""
+"""Default layouts, so a recording opens with arena, FSM graph, timelines and plots side by side.
+
+Every plot spans the whole run (or search): rerun's time-series views otherwise show a window
+around the time cursor. The graph view's forces are off, so nodes stay where `graph_layout` put them.
+"""
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
+from sim.fsm import FSM, parse_fsm
+from sim.missions.base import Arena, Mission
+from viz.arena import OUTSIDE_COLOUR, arena_of, view_bounds
+
 if TYPE_CHECKING:
     import rerun.blueprint as rrb
 
-ARENA_BOUNDS = (-1.35, 1.35)
+SEARCH_TIMELINES = ("simulations", "iteration")
 
 
-def _panels(timeline: str) -> list[rrb.BlueprintPart]:
-    """Time panel on `timeline`; the blueprint and selection panels folded away to leave room for the views."""
+def _panels(timeline: str, play_state: str | None = None) -> list[rrb.BlueprintPart]:
+    """Time panel on `timeline`, folded to its play bar; blueprint and selection panels folded away."""
     import rerun.blueprint as rrb
 
-    return [rrb.TimePanel(timeline=timeline, state="expanded"), rrb.BlueprintPanel(state="collapsed"),
-            rrb.SelectionPanel(state="collapsed")]
+    return [rrb.TimePanel(timeline=timeline, state="collapsed", play_state=play_state),
+            rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed")]
 
 
-def run_views(prefix: str = "run", name: str | None = None) -> rrb.Container:
-    """The views of one run logged by `record_run` under `prefix`: arena | FSM graph + description | plots."""
+def whole_timeline() -> rrb.TimeAxis:
+    """A time axis showing all the data of whichever timeline is active."""
     import rerun.blueprint as rrb
 
-    arena = rrb.Spatial2DView(origin=prefix, contents=[f"{prefix}/arena/**"], name="arena (robots by state)",
-                              visual_bounds=rrb.VisualBounds2D(x_range=ARENA_BOUNDS, y_range=ARENA_BOUNDS))
-    graph = rrb.GraphView(origin=f"{prefix}/fsm", name="FSM: robots per state")
-    text = rrb.TextDocumentView(origin=f"{prefix}/description", name="run")
-    plots = rrb.Vertical(
-        rrb.TimeSeriesView(origin=f"{prefix}/plots/objective", name="objective o_t"),
-        rrb.TimeSeriesView(origin=f"{prefix}/plots/reward", name="reward r_t"),
-        rrb.TimeSeriesView(origin=f"{prefix}/plots/state_counts", name="robots per state"),
-        rrb.StateTimelineView(origin=f"{prefix}/state_timeline", name="state of each robot"),
+    everything = rrb.TimeRange(start=rrb.TimeRangeBoundary.infinite(), end=rrb.TimeRangeBoundary.infinite())
+    return rrb.TimeAxis(view_range=everything)
+
+
+def _series(origin: str, name: str, legend: bool = True) -> rrb.TimeSeriesView:
+    import rerun.blueprint as rrb
+
+    return rrb.TimeSeriesView(origin=origin, name=name, axis_x=whole_timeline(),
+                              plot_legend=rrb.PlotLegend("LeftTop", visible=legend))
+
+
+def _fsm(fsm: FSM | str) -> FSM:
+    return parse_fsm(fsm, max_states=None) if isinstance(fsm, str) else fsm
+
+
+def graph_view(origin: str, name: str, fsm: FSM | str | None = None) -> rrb.GraphView:
+    """The FSM graph at the positions logged (no force layout), framed on its layout when `fsm` is given."""
+    import rerun.blueprint as rrb
+    import rerun.blueprint.archetypes as bpa
+
+    from viz.run import graph_layout
+
+    bounds = None
+    if fsm is not None:
+        x, y = graph_layout(_fsm(fsm)).bounds()
+        bounds = rrb.VisualBounds2D(x_range=x, y_range=y)
+    return rrb.GraphView(origin=origin, name=name, visual_bounds=bounds,
+                         force_link=bpa.ForceLink(enabled=False), force_many_body=bpa.ForceManyBody(enabled=False),
+                         force_position=bpa.ForcePosition(enabled=False),
+                         force_collision_radius=bpa.ForceCollisionRadius(enabled=False),
+                         force_center=bpa.ForceCenter(enabled=False))
+
+
+def arena_view(prefix: str, mission: str | Mission | Arena | None, states: int) -> rrb.Spatial2DView:
+    import rerun.blueprint as rrb
+
+    bounds = None
+    if mission is not None:
+        x, y = view_bounds(arena_of(mission), states)
+        bounds = rrb.VisualBounds2D(x_range=x, y_range=y)
+    return rrb.Spatial2DView(origin=prefix, contents=[f"{prefix}/arena/**"], name="arena (robots by state)",
+                             visual_bounds=bounds, background=rrb.Background(color=OUTSIDE_COLOUR))
+
+
+def _run_plots(prefix: str, name: str | None = None) -> rrb.Container:
+    """Objective, reward, robots per state and the robots' lanes of a run, each over the whole run."""
+    import rerun.blueprint as rrb
+
+    return rrb.Vertical(
+        _series(f"{prefix}/plots/objective", "objective o_t", legend=False),
+        _series(f"{prefix}/plots/reward", "reward r_t (max per pixel)", legend=False),
+        _series(f"{prefix}/plots/state_counts", "robots per state"),
+        rrb.StateTimelineView(origin=f"{prefix}/robot_states", time_view=whole_timeline(),
+                              name="state of robots 0..N-1, top to bottom (majority per 1 % of the run)"),
+        row_shares=[1, 1, 1.3, 2.2], name=name,
     )
-    return rrb.Horizontal(arena, rrb.Vertical(graph, text, row_shares=[3, 1]), plots,
-                          column_shares=[2.2, 1.4, 1.6], name=name)
 
 
-def run_blueprint(prefix: str = "run", timeline: str = "step") -> rrb.Blueprint:
+def run_views(prefix: str = "run", name: str | None = None, *, fsm: FSM | str | None = None,
+              mission: str | Mission | Arena | None = None) -> rrb.Container:
+    """The views of one run logged by `record_run` under `prefix`: arena | FSM graph + description | plots.
+    `fsm` and `mission`, when given, frame the graph and the arena (light and legend included)."""
+    import rerun.blueprint as rrb
+
+    states = _fsm(fsm).n_states if fsm is not None else 0
+    graph = graph_view(f"{prefix}/fsm", "FSM: robots per state", fsm)
+    text = rrb.TextDocumentView(origin=f"{prefix}/description", name="run")
+    return rrb.Horizontal(arena_view(prefix, mission, states), rrb.Vertical(graph, text, row_shares=[3, 1]),
+                          _run_plots(prefix), column_shares=[2.2, 1.5, 1.6], name=name)
+
+
+def run_blueprint(prefix: str = "run", timeline: str = "step", *, fsm: FSM | str | None = None,
+                  mission: str | Mission | Arena | None = None) -> rrb.Blueprint:
     """Blueprint of a recording holding one run (`pfsm simulate --rrd`)."""
     import rerun.blueprint as rrb
 
-    return rrb.Blueprint(run_views(prefix), *_panels(timeline))
+    return rrb.Blueprint(run_views(prefix, fsm=fsm, mission=mission), *_panels(timeline))
 
 
-def runs_blueprint(prefixes: Sequence[str], timeline: str = "step") -> rrb.Blueprint:
+def runs_blueprint(prefixes: Sequence[str], timeline: str = "step", *, fsm: FSM | str | None = None,
+                   mission: str | Mission | Arena | None = None) -> rrb.Blueprint:
     """Blueprint of several runs on the same timelines, one tab each (the first one shown)."""
     import rerun.blueprint as rrb
 
-    tabs = rrb.Tabs(*[run_views(p, f"run {p.rsplit('/', 1)[-1]}") for p in prefixes], active_tab=0)
+    tabs = rrb.Tabs(*[run_views(p, f"run {p.rsplit('/', 1)[-1]}", fsm=fsm, mission=mission) for p in prefixes],
+                    active_tab=0)
     return rrb.Blueprint(tabs, *_panels(timeline))
 
 
-def search_blueprint(accepted: Sequence[tuple[str, str]] = (), root: str = "search") -> rrb.Blueprint:
-    """Blueprint of a search: scores, estimate vs measured, neighbourhood predictions, decision log,
-    and one tab per replayed accepted FSM (`accepted` lists (entity prefix, tab name), oldest first)."""
+def replay_views(prefix: str, name: str, fsm: FSM | str | None, mission: str | Mission | Arena | None) -> rrb.Container:
+    """A replayed run in a search: arena and graph show its last step on the search's timelines and
+    play it on `replay_step`; the plots and lanes, which need a step timeline, sit in a tab behind them."""
     import rerun.blueprint as rrb
 
+    states = _fsm(fsm).n_states if fsm is not None else 0
+    plots = _run_plots(prefix, "plots (play on replay_step)")
+    graph = rrb.Vertical(graph_view(f"{prefix}/fsm", "FSM: robots per state", fsm),
+                         rrb.TextDocumentView(origin=f"{prefix}/description", name="run"), row_shares=[3, 1],
+                         name="FSM")
+    return rrb.Horizontal(arena_view(prefix, mission, states), rrb.Tabs(graph, plots, active_tab=0),
+                          column_shares=[1.1, 1.0], name=name)
+
+
+def search_blueprint(accepted: Sequence[tuple[str, str]] = (), root: str = "search", *,
+                     fsms: Sequence[FSM | str | None] = (), mission: str | Mission | Arena | None = None,
+                     scatter_bounds: tuple[tuple[float, float], tuple[float, float]] | None = None) -> rrb.Blueprint:
+    """Blueprint of a search on its `simulations` timeline: scores, estimate vs measured (and its error),
+    neighbourhood predictions (and their ESS) | one tab per replayed accepted FSM (`accepted` lists
+    (entity prefix, tab name), oldest first; `fsms` their FSMs) | current FSM and result; the decision
+    log along the bottom. `scatter_bounds` frames the estimate-vs-measured plot."""
+    import rerun.blueprint as rrb
+    from rerun.blueprint.encodings import TextLogColumn, TimelineColumn
+
+    scatter = rrb.Spatial2DView(origin=f"{root}/estimate_vs_measured", name="predicted vs measured gain",
+                                visual_bounds=None if scatter_bounds is None else
+                                rrb.VisualBounds2D(x_range=scatter_bounds[0], y_range=scatter_bounds[1]))
     plots = rrb.Vertical(
-        rrb.TimeSeriesView(origin=f"{root}/scores", name="measured score vs simulations"),
-        rrb.Spatial2DView(origin=f"{root}/estimate_vs_measured", name="predicted gain (x) vs measured gain (y)"),
-        rrb.BarChartView(origin=f"{root}/neighbourhood/predictions", name="predicted gains of the visible candidates"),
+        _series(f"{root}/scores", "measured score vs simulations"),
+        rrb.Tabs(scatter, _series(f"{root}/estimate_error", "prediction error (predicted - measured gain)",
+                                  legend=False)),
+        rrb.Tabs(rrb.BarChartView(origin=f"{root}/neighbourhood/predictions",
+                                  name="predicted gain over the current, by rank (names: right)",
+                                  plot_legend=rrb.PlotLegend(visible=False)),
+                 rrb.BarChartView(origin=f"{root}/neighbourhood/ess", name="effective sample size, by rank",
+                                  plot_legend=rrb.PlotLegend(visible=False))),
+        row_shares=[1.2, 1.3, 1],
     )
-    log = rrb.Vertical(
-        rrb.TextLogView(origin=f"{root}/log", name="decisions"),
-        rrb.TextDocumentView(origin=f"{root}/current", name="current FSM"),
-        row_shares=[2, 1],
-    )
+    texts = rrb.Vertical(
+        rrb.Tabs(rrb.TextDocumentView(origin=f"{root}/current", name="current FSM"),
+                 rrb.TextDocumentView(origin=f"{root}/result", name="result")),
+        rrb.TextDocumentView(origin=f"{root}/neighbourhood/ranking", name="neighbourhood: candidates by rank"),
+        row_shares=[1, 1.3])
+    log = rrb.TextLogView(origin=f"{root}/log", name="decisions", columns=rrb.TextLogColumns(
+        timeline_columns=[TimelineColumn(t) for t in SEARCH_TIMELINES],
+        text_log_columns=[TextLogColumn("LogLevel"), TextLogColumn("Body"),
+                          TextLogColumn("EntityPath", visible=False)]))
     if accepted:
-        runs: rrb.Container | rrb.View = rrb.Tabs(*[run_views(p, n) for p, n in accepted],
-                                                 active_tab=len(accepted) - 1)
-        parts = rrb.Horizontal(plots, runs, log, column_shares=[1.3, 3.2, 1.1])
+        fsms = list(fsms) + [None] * (len(accepted) - len(fsms))
+        runs = rrb.Tabs(*[replay_views(p, n, f, mission) for (p, n), f in zip(accepted, fsms, strict=True)],
+                        active_tab=len(accepted) - 1)
+        top = rrb.Horizontal(plots, runs, texts, column_shares=[1.8, 2.8, 1.0])
     else:
-        parts = rrb.Horizontal(plots, log, column_shares=[2, 1])
-    return rrb.Blueprint(parts, *_panels("simulations"))
+        top = rrb.Horizontal(plots, texts, column_shares=[2, 1])
+    # "following": the time cursor goes to the latest data, so a finished file opens on the search's end
+    return rrb.Blueprint(rrb.Vertical(top, log, row_shares=[3, 1]), *_panels(SEARCH_TIMELINES[0], "following"))

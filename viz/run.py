@@ -7,18 +7,22 @@ Entity paths (under `prefix`, default `run`):
 
     {prefix}                      AnnotationContext: class id k = state k, "s<k> <behaviour>", its colour
     {prefix}/arena                mirror transform (+y up), floor image, walls, light (static)
+    {prefix}/arena/legend         Points2D (static): one labelled dot per state, under the arena
     {prefix}/arena/robots         Points2D per step, class id = FSM state
     {prefix}/arena/headings       Arrows2D per step (heading), class id = FSM state
-    {prefix}/fsm                  GraphNodes per step (label: robots in each state) + GraphEdges (static)
-    {prefix}/state_timeline/rNN   StateChange lanes, one per robot (rows where its state changed)
-    {prefix}/robot_state          Scalars per step: the state index of every robot (one series each)
-    {prefix}/plots/objective      Scalars o_t;   {prefix}/plots/reward: Scalars r_t
+    {prefix}/fsm                  GraphNodes: labels per step (states: "s1 exploration: 7" over a dot per
+                                  robot; conditions), ids, positions (laid out once, `graph_layout`), colours
+                                  and GraphEdges static
+    {prefix}/robot_states         StateChange: one lane per robot (an instance each), its majority state per
+                                  window of 1 % of the run
+    {prefix}/plots/objective      Scalars o_t;   {prefix}/plots/reward: Scalars r_t (both max-aggregated)
     {prefix}/plots/state_counts   Scalars per step: robots in each state (one series per state)
     {prefix}/description          TextDocument: FSM, mission, seed, score
 """
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
@@ -29,7 +33,7 @@ import numpy.typing as npt
 from sim.fsm import FSM, Behaviour, Condition, emit_fsm, parse_fsm
 from sim.missions.base import Arena, Mission
 from sim.trace import Trace
-from viz.arena import arena_of, describe_arena, log_arena
+from viz.arena import arena_of, describe_arena, legend_positions, log_arena
 
 if TYPE_CHECKING:
     import rerun as rr
@@ -39,7 +43,8 @@ ROBOT_RADIUS = 0.035  # e-puck body radius (m)
 HEADING_LENGTH = 0.07
 STATE_COLOURS = ((31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189),
                  (23, 190, 207), (227, 119, 194), (188, 189, 34))
-TRANSITION_COLOUR = (150, 150, 150)
+TRANSITION_COLOUR = (170, 170, 170)
+LANE_WINDOWS = 100  # robot-state lanes show the majority state in each of (about) this many windows
 _CONDITION_TEXT = {
     Condition.BLACK_FLOOR: "black floor", Condition.GRAY_FLOOR: "gray floor", Condition.WHITE_FLOOR: "white floor",
     Condition.NEIGHBOURS_COUNT: "neighbours", Condition.INVERTED_NEIGHBOURS_COUNT: "inv. neighbours",
@@ -49,12 +54,19 @@ _CONDITION_TEXT = {
 
 @dataclass(frozen=True)
 class Timelines:
-    """Names of the timelines a run is logged on: its step and simulated-time timelines, and
-    optionally one more step timeline shared with other runs (so they play side by side)."""
+    """Names of the timelines a run is logged on: its step and simulated-time timelines, optionally
+    one more step timeline shared with other runs (so they play side by side), and optionally other
+    timelines (a search's) on which the run's last step is shown: robots and FSM graph."""
 
     step: str = "step"
     time: str = "sim_time"
     shared_step: str | None = None
+    snapshot: tuple[tuple[str, int], ...] = ()  # (timeline, sequence): where the last step is shown once more
+
+    def snapshot_columns(self) -> list[Any]:
+        import rerun as rr
+
+        return [rr.TimeColumn(name, sequence=[value]) for name, value in self.snapshot]
 
     def columns(self, steps: npt.NDArray[np.int64], dt: float) -> list[Any]:
         """The index columns of rows at control steps `steps`."""
@@ -101,35 +113,157 @@ def log_state_context(rec: rr.RecordingStream, path: str, fsm: FSM) -> None:
                                         for k, label in enumerate(state_labels(fsm))]), static=True)
 
 
-def graph_layout(fsm: FSM) -> tuple[list[str], list[tuple[float, float]], list[str], list[tuple[str, str]]]:
-    """FSM graph: node ids, positions, transition-node labels and directed edges.
+# Graph labels are text boxes whose size the viewer sets from the text; the layout reserves this much
+# per label (egui's default font, frame margins included) so that no two boxes overlap.
+CHAR_WIDTH, LINE_HEIGHT, BOX_MARGIN = 7.2, 24.0, 16.0
+MAX_DOTS = 20  # a state's label ends in a dot per robot (per robots/20 beyond 20): it grows with the count
+_GAP = 10.0  # least free space between two boxes
 
-    States sit on a circle, s0 on top. Each transition gets a small node labelled with its
-    condition, 40 % of the way from its source to its target and offset to the side (further for
-    each earlier transition to the same target), so transitions between the same states, in either
-    direction, and across the circle stay apart. Edges: state -> transition node -> target.
+
+def label_size(text: str) -> tuple[float, float]:
+    """(width, height) reserved for a graph label."""
+    lines = text.split("\n")
+    return CHAR_WIDTH * max(len(line) for line in lines) + BOX_MARGIN, LINE_HEIGHT * len(lines)
+
+
+@dataclass(frozen=True)
+class GraphLayout:
+    """Where the FSM graph's nodes go (graph view coordinates, y down), computed once per FSM.
+
+    Nodes (`ids`, `labels`, `positions`, `sizes`: the room reserved for each label): the states first,
+    labelled "s1 exploration: N" over a dot per robot in it (`state_label`), then one per transition
+    with its condition. Edges run state -> condition -> target.
     """
+
+    ids: list[str]
+    labels: list[str]  # a state's is a template for `state_label`
+    positions: list[tuple[float, float]]
+    sizes: list[tuple[float, float]]
+    edges: list[tuple[str, str]]
+
+    def boxes(self) -> list[tuple[float, float, float, float]]:
+        """(x0, y0, x1, y1) of every label."""
+        return [(x - w / 2, y - h / 2, x + w / 2, y + h / 2) for (x, y), (w, h) in zip(self.positions, self.sizes,
+                                                                                        strict=True)]
+
+    def bounds(self, margin: float = 24.0) -> tuple[tuple[float, float], tuple[float, float]]:
+        b = np.array(self.boxes())
+        return ((float(b[:, 0].min()) - margin, float(b[:, 2].max()) + margin),
+                (float(b[:, 1].min()) - margin, float(b[:, 3].max()) + margin))
+
+
+def _overlap(a: tuple[float, ...], b: tuple[float, ...], gap: float = 0.0) -> bool:
+    """Whether boxes a and b, given as (x, y, w, h) around their centres, come closer than `gap`."""
+    return abs(a[0] - b[0]) < (a[2] + b[2]) / 2 + gap and abs(a[1] - b[1]) < (a[3] + b[3]) / 2 + gap
+
+
+def _crosses(box: tuple[float, float, float, float], a: tuple[float, float], b: tuple[float, float]) -> bool:
+    """Whether segment a-b passes through box (x, y, w, h), grown by _GAP (Liang-Barsky clipping)."""
+    x, y, w, h = box
+    lo, hi = 0.0, 1.0
+    for p, q in ((-(b[0] - a[0]), a[0] - (x - w / 2 - _GAP)), (b[0] - a[0], (x + w / 2 + _GAP) - a[0]),
+                 (-(b[1] - a[1]), a[1] - (y - h / 2 - _GAP)), (b[1] - a[1], (y + h / 2 + _GAP) - a[1])):
+        if p == 0:
+            if q < 0:
+                return False
+        elif p < 0:
+            lo = max(lo, q / p)
+        else:
+            hi = min(hi, q / p)
+    return lo <= hi
+
+
+def _free_spot(x: float, y: float, w: float, h: float, angle: float, placed: list[tuple[float, float, float, float]],
+               lines: list[tuple[tuple[float, float], tuple[float, float]]]) -> tuple[float, float]:
+    """The point nearest (x, y) where a w x h box comes near none of `placed` and, within 150 of
+    (x, y), crosses none of `lines` (the other transitions, as straight lines): rings of growing
+    radius, each tried from `angle` outwards on both sides."""
+    for ring in range(1000):
+        r = 6.0 * ring
+        n = max(1, int(2 * math.pi * r / 10.0))
+        for k in range(n):
+            a = angle + 2 * math.pi / n * ((k + 1) // 2) * (1 if k % 2 else -1)
+            c = (x + r * math.cos(a), y + r * math.sin(a), w, h)
+            if any(_overlap(c, p, _GAP) for p in placed):
+                continue
+            if r > 150 or not any(_crosses(c, *line) for line in lines):
+                return c[0], c[1]
+    raise RuntimeError("no free spot for a graph label")  # not reached for the sizes of an FSM
+
+
+@functools.lru_cache(maxsize=64)
+def _layout(fsm_text: str) -> GraphLayout:
+    fsm = _as_fsm(fsm_text)
     S = fsm.n_states
-    radius = 230.0 if S > 1 else 0.0
-    angles = [-math.pi / 2 + 2 * math.pi * k / S for k in range(S)]  # s0 on top (graph views are y-down)
-    pos = [(radius * math.cos(a), radius * math.sin(a)) for a in angles]
+    names = state_labels(fsm)
     ids = [f"s{k}" for k in range(S)]
-    positions = list(pos)
-    labels: list[str] = []
-    edges: list[tuple[str, str]] = []
+    labels = [f"{name}: {{}}" for name in names]
+    sizes = [label_size(state_label(t, MAX_DOTS, MAX_DOTS)) for t in labels]  # at their largest
+    radius = 0.0 if S == 1 else max(w for w, _ in sizes) / 2
+    while True:  # the smallest circle (in 5 % steps) on which the states keep clear of each other
+        centres = [(radius * math.cos(a), radius * math.sin(a))
+                   for a in (-math.pi / 2 + 2 * math.pi * k / S for k in range(S))]
+        placed = [(x, y, w, h) for (x, y), (w, h) in zip(centres, sizes, strict=True)]
+        if not any(_overlap(placed[a], placed[b], 3 * _GAP) for a in range(S) for b in range(a + 1, S)):
+            break
+        radius = radius * 1.05 + 10.0
+    positions = list(centres)
+    pairs = {(i, tr.target) for i, state in enumerate(fsm.states) for tr in state.transitions}
+    edges = []
     for i, state in enumerate(fsm.states):
         for j, tr in enumerate(state.transitions):
-            (ax, ay), (bx, by) = pos[i], pos[tr.target]
+            node = f"s{i}:t{j}"
+            text = transition_label(fsm, i, j)
+            w, h = label_size(text)
+            (ax, ay), (bx, by) = centres[i], centres[tr.target]
             dx, dy = bx - ax, by - ay
             norm = math.hypot(dx, dy) or 1.0
-            same = sum(1 for t in state.transitions[:j] if t.target == tr.target)
-            offset = 45.0 + 45.0 * same
-            positions.append((ax + 0.4 * dx - dy / norm * offset, ay + 0.4 * dy + dx / norm * offset))
-            node = f"s{i}:t{j}"
+            left = math.atan2(-dx, dy)  # seen from the source, so i -> j and j -> i part
+            others = [(centres[u], centres[v]) for u, v in pairs if {u, v} != {i, tr.target}]
+            x, y = _free_spot(ax + 0.45 * dx + dy / norm * 20, ay + 0.45 * dy - dx / norm * 20, w, h, left, placed,
+                              others)
+            placed.append((x, y, w, h))
             ids.append(node)
-            labels.append(transition_label(fsm, i, j))
+            labels.append(text)
+            sizes.append((w, h))
+            positions.append((x, y))
             edges += [(f"s{i}", node), (node, f"s{tr.target}")]
-    return ids, positions, labels, edges
+    return GraphLayout(ids, labels, positions, sizes, edges)
+
+
+def state_label(template: str, count: int, robots: int) -> str:
+    """A state's graph label: its name and robot count over a dot per robot (at most MAX_DOTS dots),
+    so that the label, the node the viewer draws, grows with the count."""
+    dots = count if robots <= MAX_DOTS else round(count * MAX_DOTS / robots)
+    return template.format(count) + "\n" + "•" * dots
+
+
+def graph_layout(fsm: FSM | str) -> GraphLayout:
+    """States on a circle (s0 on top) just wide enough for their labels; each condition label at the
+    free spot nearest a point 45 % of the way from its source to its target, on the left of the line
+    seen from the source, so that no two labels overlap (and, where a spot within 150 allows, off the
+    lines between other pairs of states, along which their edges run). A state's label gets the room it needs at its
+    largest (a two-digit count, MAX_DOTS dots). Computed once per FSM (cached by its text)."""
+    return _layout(emit_fsm(_as_fsm(fsm), with_id=False))
+
+
+def segments(state: npt.NDArray[np.integer], n_states: int, window: int) -> tuple[npt.NDArray[np.int64],
+                                                                                  npt.NDArray[np.int64]]:
+    """Each robot's state per window of `window` steps: the state it spent most of that window in.
+
+    Returns (starts, states): the first step of every window where some robot's majority state changed
+    (and 0), and (len(starts), robots) the majority states there. A robot flipping between two states
+    every step reads as the one it is in more; the per-step states are in the arena and the counts.
+    """
+    R, T = state.shape
+    n = -(-T // window)
+    padded = np.full((R, n * window), -1, dtype=np.int64)
+    padded[:, :T] = state
+    windows = padded.reshape(R, n, window)
+    votes = np.stack([(windows == k).sum(axis=2) for k in range(n_states)], axis=2)  # (R, n, states)
+    major = votes.argmax(axis=2).T  # (n, R); ties go to the lower state
+    keep = np.r_[True, (major[1:] != major[:-1]).any(axis=1)]
+    return np.flatnonzero(keep) * window, major[keep]
 
 
 def _counts(state: npt.NDArray[np.integer], n_states: int) -> npt.NDArray[np.int64]:
@@ -195,6 +329,14 @@ def record_run(
     rec.log(f"{prefix}/description", rr.TextDocument(_description(fsm, arena, mission_name, trace, score, note),
                                                       media_type="text/markdown"), static=True)
 
+    last = timelines.snapshot_columns()
+
+    def send(path: str, n: int, columns: Any) -> None:
+        """Rows of `n` instances per step; the last step once more on the snapshot timelines."""
+        rec.send_columns(path, index, columns(slice(None)).partition([n] * T))
+        if last:
+            rec.send_columns(path, last, columns(slice((T - 1) * n, T * n)).partition([n]))
+
     class_ids = state.T.reshape(-1)  # (steps * robots,), step-major
     if trace.poses is not None:
         poses = np.asarray(trace.poses, dtype=np.float32)
@@ -205,50 +347,49 @@ def record_run(
         vectors = np.stack([np.cos(heading), np.sin(heading)], axis=1) * HEADING_LENGTH
         rec.log(f"{prefix}/arena/robots", rr.Points2D.from_fields(radii=[ROBOT_RADIUS], draw_order=30.0,
                                                                         show_labels=False), static=True)
-        rec.send_columns(f"{prefix}/arena/robots", index,
-                         rr.Points2D.columns(positions=xy, class_ids=class_ids).partition([R] * T))
+        send(f"{prefix}/arena/robots", R, lambda k: rr.Points2D.columns(positions=xy[k], class_ids=class_ids[k]))
         rec.log(f"{prefix}/arena/headings", rr.Arrows2D.from_fields(radii=[0.006], draw_order=31.0,
                                                                           show_labels=False), static=True)
-        rec.send_columns(f"{prefix}/arena/headings", index,
-                         rr.Arrows2D.columns(origins=xy, vectors=vectors, class_ids=class_ids).partition([R] * T))
+        send(f"{prefix}/arena/headings", R,
+             lambda k: rr.Arrows2D.columns(origins=xy[k], vectors=vectors[k], class_ids=class_ids[k]))
+    rec.log(f"{prefix}/arena/legend", rr.Points2D(legend_positions(arena, S), class_ids=list(range(S)),
+                                                  labels=labels, radii=[ROBOT_RADIUS], show_labels=True,
+                                                  draw_order=30.0), static=True)
 
-    # FSM graph: state nodes labelled with their robot counts at each step, transition nodes fixed.
+    # FSM graph, laid out once: states (with their robot counts) and conditions as labelled nodes
+    # (the viewer draws a node with a label as a text box, whatever its radius: so the label grows)
     counts = _counts(state, S)
-    ids, positions, tlabels, edges = graph_layout(fsm)
-    n_nodes = len(ids)
+    layout = graph_layout(fsm)
+    n_nodes = len(layout.ids)
     node_labels = np.empty((T, n_nodes), dtype=object)
     for k in range(S):
-        node_labels[:, k] = [f"{labels[k]}: {c}" for c in counts[:, k]]
-    node_labels[:, S:] = tlabels
-    radii = np.empty((T, n_nodes), dtype=np.float32)
-    radii[:, :S] = 12.0 + 28.0 * np.sqrt(counts / max(R, 1))
-    radii[:, S:] = 4.0
-    node_colours = np.array(colours + [TRANSITION_COLOUR] * (n_nodes - S), dtype=np.uint8)
-    rec.send_columns(f"{prefix}/fsm", index, rr.GraphNodes.columns(
-        node_ids=np.tile(np.array(ids, dtype=object), T), labels=node_labels.reshape(-1), radii=radii.reshape(-1),
-        positions=np.tile(np.array(positions, dtype=np.float32), (T, 1)), colors=np.tile(node_colours, (T, 1)),
-    ).partition([n_nodes] * T))
-    if edges:
-        rec.log(f"{prefix}/fsm", rr.GraphEdges(edges, graph_type="directed"), static=True)
+        node_labels[:, k] = [state_label(layout.labels[k], c, R) for c in counts[:, k]]
+    node_labels[:, S:] = layout.labels[S:]
+    rec.log(f"{prefix}/fsm", rr.GraphNodes(layout.ids, positions=layout.positions, show_labels=True,
+                                           colors=colours + [TRANSITION_COLOUR] * (n_nodes - S)), static=True)
+    send(f"{prefix}/fsm", n_nodes, lambda k: rr.GraphNodes.columns(labels=node_labels.reshape(-1)[k]))
+    if layout.edges:
+        rec.log(f"{prefix}/fsm", rr.GraphEdges(layout.edges, graph_type="directed"), static=True)
 
-    # Per-robot state: lanes (rows only where the state changed) and one scalar series per robot.
-    config = rr.StateConfiguration(values=labels, colors=colours)
-    for i in range(R):
-        changed = np.flatnonzero(np.r_[True, state[i, 1:] != state[i, :-1]])
-        path = f"{prefix}/state_timeline/r{i:02d}"
-        rec.log(path, config, static=True)
-        rec.send_columns(path, timelines.columns(changed, dt),
-                         rr.StateChange.columns(state=np.array(labels, dtype=object)[state[i, changed]]))
-    rec.log(f"{prefix}/robot_state", rr.SeriesLines(names=[f"r{i:02d}" for i in range(R)]), static=True)
-    rec.send_columns(f"{prefix}/robot_state", index,
-                     rr.Scalars.columns(scalars=class_ids.astype(np.float64)).partition([R] * T))
+    # Robot states as lanes, one per robot (one entity, an instance each): its majority state per
+    # window of 1 % of the run, logged where some robot's changes.
+    window = max(1, T // LANE_WINDOWS)
+    starts, major = segments(state, S, window)
+    # segments are narrow: they show just "s<k>" (the colours and the other views name the behaviour)
+    rec.log(f"{prefix}/robot_states", rr.StateConfiguration(values=labels, labels=[f"s{k}" for k in range(S)],
+                                                            colors=colours), static=True)
+    rec.send_columns(f"{prefix}/robot_states", timelines.columns(starts, dt), rr.StateChange.columns(
+        state=np.array(labels, dtype=object)[major.reshape(-1)]).partition([R] * len(starts)))
+
     rec.log(f"{prefix}/plots/state_counts", rr.SeriesLines(names=labels, colors=colours), static=True)
     rec.send_columns(f"{prefix}/plots/state_counts", index,
                      rr.Scalars.columns(scalars=counts.reshape(-1).astype(np.float64)).partition([S] * T))
     for name, values, colour in (("objective", objective, (230, 230, 230)), ("reward", reward, (240, 170, 60))):
         if values is None:
             continue
-        rec.log(f"{prefix}/plots/{name}", rr.SeriesLines(names=[name], colors=[colour]), static=True)
+        # max: a reward of 1 among 0s stays 1 when many steps share a pixel (the default averages it away)
+        rec.log(f"{prefix}/plots/{name}", rr.SeriesLines(names=[name], colors=[colour], aggregation_policy="max"),
+                static=True)
         rec.send_columns(f"{prefix}/plots/{name}", index,
                          rr.Scalars.columns(scalars=np.asarray(values, dtype=np.float64)))
 
@@ -269,7 +410,8 @@ def record_simulations(
         from sim import simulate
     name = mission if isinstance(mission, str) else mission.name
     prefixes = ["run"] if len(seeds) == 1 else [f"runs/{k}" for k in range(len(seeds))]
-    rec.send_blueprint(run_blueprint() if len(seeds) == 1 else runs_blueprint(prefixes))
+    rec.send_blueprint(run_blueprint(fsm=fsm, mission=mission) if len(seeds) == 1 else
+                       runs_blueprint(prefixes, fsm=fsm, mission=mission))
     results = []
     for k, (seed, prefix) in enumerate(zip(seeds, prefixes, strict=True)):
         run = simulate(fsm, name, seed, steps=steps, robots=robots, record_poses=True)

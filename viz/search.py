@@ -3,17 +3,21 @@
 Timelines: `simulations` (runs charged to the budget so far) and `iteration`. Entity paths:
 
     search/scores/{current,best}        Scalars: measured mean (search seeds) of the current and of the best FSM
+                                        (a thin line over a wide translucent band, stepwise)
     search/scores/candidates            points: each raced candidate's mean once measured on all `runs` seeds
                                         (a race's partial stages and its drops are in the log only)
     search/scores/predictions           points: current mean + the estimator's predicted gain, for each such
                                         candidate the estimator could see (evidence "visible")
     search/scores/oracle                points: the true mean of every candidate the oracle ranker measured
     search/estimate_vs_measured/plot    Points2D (predicted gain, measured gain) over the current, per visible
-                                        candidate measured on all seeds; the diagonal and axes (a 2-D view;
-                                        mirror transform so +y is up)
-    search/neighbourhood/predictions    BarChart: the visible candidates' predicted gains, largest first
-                                        (empty in an iteration without visible candidates)
-    search/neighbourhood/ess            BarChart: their effective sample sizes, same order (when all are given)
+                                        candidate measured on all seeds; the diagonal and the zero lines; a
+                                        transform maps them onto the frame (and +y up)
+    search/estimate_vs_measured/frame   axes, ticks, axis titles and legend, in the view's units (`_scatter`)
+    search/neighbourhood/predictions    BarChart: the visible candidates' predicted gains, the largest 2 x top-k,
+                                        at x = rank (empty in an iteration without visible candidates)
+    search/neighbourhood/ess            BarChart: their effective sample sizes, same ranks (when all are given)
+    search/neighbourhood/ranking        TextDocument: the charts' legend: rank, candidate, predicted gain, ESS,
+                                        raced slot
     search/estimate_error               Scalars: predicted gain - measured gain, per point of the scatter
     search/log                          TextLog: start, the population race, evidence and the raced slots,
                                         measurements, drops, decisions (ACCEPTED / no move) and why, restarts,
@@ -25,7 +29,9 @@ Timelines: `simulations` (runs charged to the budget so far) and `iteration`. En
     search/accepted/<k>/...             one replayed run of the k-th current FSM (0: the start, i.e. the
                                         initial FSM or the winner of the population race), as `record_run`
                                         logs it, on its own timelines accepted_<k>_step / _time and on
-                                        `replay_step`, shared by all replays (pick it to play any tab)
+                                        `replay_step`, shared by all replays (pick it to play any tab); its
+                                        last step also at 0 on `simulations` / `iteration`, so its tab shows
+                                        it next to the search views wherever the time cursor is
 
 A current FSM is the start, each move (an improvement or a sideways move to an equal mean) and each
 restart. The replays simulate the FSM once more with `record_poses=True` on the search's first seed,
@@ -49,6 +55,9 @@ if TYPE_CHECKING:
 REPLAY_TIMELINE = "replay_step"  # shared by every replayed run
 Simulate = Callable[..., Any]  # sim.simulate's signature: (fsm, mission, seed, *, steps, robots, record_poses)
 _OLD, _NEW = (110, 150, 200), (255, 140, 0)
+PLOT_W, PLOT_H = 2.4, 1.0  # the estimate-vs-measured frame, in view units (wider than tall, like its view)
+SCATTER_BOUNDS = ((-0.3, PLOT_W + 1.5), (-PLOT_H - 0.22, 0.26))  # the view: frame, titles, legend on the right
+_TEXT = (70, 70, 70)  # a label's box takes its point's colour: dark boxes, light text
 
 
 def _fmt(x: float | None) -> str:
@@ -61,6 +70,23 @@ def _canon(fsm_text: str) -> str:
     if tokens[:1] == ["--fsm-config"]:
         tokens = tokens[2:]
     return " ".join(tokens)
+
+
+def _ranking(iteration: int, candidates: list[dict[str, Any]], ranked: list[dict[str, Any]], top: int,
+             chosen: list[int], slots: list[str]) -> str:
+    """The bar charts' legend: the `top` visible candidates by rank with their labels, predicted gains,
+    ESS and the slot each raced one got."""
+    slot_of = {id(candidates[i]): slot for i, slot in zip(chosen, slots, strict=True)}
+    shown = ranked[:top]
+    rows = [f"| {r} | {float(c['delta']):+.4g} | {_fmt(c.get('ess'))} | {slot_of.get(id(c), '')} | {c['label']} |"
+            for r, c in enumerate(shown, start=1)]
+    more = [f"\n... and {len(ranked) - top} more visible"] if len(ranked) > top else []
+    others = [f"{candidates[i]['label']} [{slot}]" for i, slot in zip(chosen, slots, strict=True)
+              if all(candidates[i] is not c for c in shown)]
+    return "\n".join([f"**iteration {iteration}**: {len(ranked)} of {len(candidates)} neighbours visible to the "
+                      f"estimator; the top {min(top, len(ranked))} by predicted gain over the current", "",
+                      "| rank | predicted gain | ESS | raced | candidate |", "|---|---|---|---|---|", *rows, *more,
+                      "", f"also raced (not visible, or not in the top): {', '.join(others) or 'none'}"])
 
 
 class SearchRecorder:
@@ -86,6 +112,7 @@ class SearchRecorder:
         self.points: list[tuple[float, float, int, str]] = []  # (predicted gain, measured gain, iteration, label)
         self.tests: dict[str, float] = {}  # "start" / "best" -> mean on the fresh test seeds
         self.accepted: list[tuple[str, str]] = []  # (entity prefix, tab name) of the replayed runs
+        self.accepted_fsms: list[str] = []  # their FSMs
         self.replays: list[Any] = []  # the replayed RunResults, oldest first
         self.failed = False
 
@@ -148,16 +175,26 @@ class SearchRecorder:
         seed = self.seeds[0] if self.seeds else c.get("seed", 0)
         run = simulate(fsm_text, c["mission"], seed, steps=c["steps"], robots=c["robots"], record_poses=True)
         prefix = f"{self.root}/accepted/{k}"
+        # its last step also on the search's timelines, from their start, so that its tab shows it next
+        # to the search views wherever the cursor is (the tab exists all along in a finished file)
+        snapshot = (("simulations", 0), ("iteration", 0))
         record_run(self.rec, fsm_text, c["mission"], run, prefix=prefix,
-                   timelines=Timelines(f"accepted_{k}_step", f"accepted_{k}_time", shared_step=REPLAY_TIMELINE),
+                   timelines=Timelines(f"accepted_{k}_step", f"accepted_{k}_time", shared_step=REPLAY_TIMELINE,
+                                       snapshot=snapshot),
                    note=f"{title}: current FSM #{k} of the search, from iteration {self.iteration} "
-                        f"({self.budget_used} simulations); replayed on the search's first seed. Play it on "
-                        f"timeline accepted_{k}_step, or on {REPLAY_TIMELINE} (all replays side by side).")
+                        f"({self.budget_used} simulations); replayed on the search's first seed. On the search's "
+                        f"timelines the arena and graph show its last step; play it on timeline {REPLAY_TIMELINE} "
+                        f"(all replays side by side) or accepted_{k}_step.")
         self.replays.append(run)
         self.accepted.append((prefix, f"#{k} {title}"))
+        self.accepted_fsms.append(fsm_text)
         self._log(f"replayed current FSM #{k} ({title}) on seed {seed}: score {run.score:.6g}; "
                   f"timeline accepted_{k}_step", "DEBUG")
-        self.rec.send_blueprint(search_blueprint(self.accepted, self.root))
+        self._blueprint()
+
+    def _blueprint(self) -> None:
+        self.rec.send_blueprint(search_blueprint(self.accepted, self.root, fsms=self.accepted_fsms,
+                                                 mission=self.config.get("mission"), scatter_bounds=SCATTER_BOUNDS))
 
     # -- events -----------------------------------------------------------------------------------
 
@@ -166,7 +203,7 @@ class SearchRecorder:
 
         self.config, self.seeds = dict(event["config"]), list(event.get("seeds", []))
         c = self.config
-        self.rec.send_blueprint(search_blueprint((), self.root))
+        self._blueprint()
         self.rec.log(f"{self.root}/scores/candidates",
                      rr.SeriesPoints(names=["candidate (measured)"], colors=[_OLD], marker_sizes=[3.0]), static=True)
         self.rec.log(f"{self.root}/scores/predictions",
@@ -175,10 +212,15 @@ class SearchRecorder:
         self.rec.log(f"{self.root}/scores/oracle",
                      rr.SeriesPoints(names=["oracle (true mean, off budget)"], colors=[(120, 120, 120)],
                                      marker_sizes=[2.0]), static=True)
-        self.rec.log(f"{self.root}/scores/current", rr.SeriesLines(names=["current"], colors=[(44, 160, 44)]),
-                     static=True)
-        self.rec.log(f"{self.root}/scores/best", rr.SeriesLines(names=["best"], colors=[(214, 39, 40)]), static=True)
-        self.rec.log(f"{self.root}/estimate_vs_measured/plot", rr.Transform3D(scale=(1.0, -1.0, 1.0)), static=True)
+        # best: a wide translucent band under the thin current line, so it shows where they are equal;
+        # both hold their value until the next change
+        self.rec.log(f"{self.root}/scores/current", rr.SeriesLines(
+            names=["current"], colors=[(60, 200, 60)], widths=[1.5], interpolation_mode="StepAfter"), static=True)
+        self.rec.log(f"{self.root}/scores/best", rr.SeriesLines(
+            names=["best"], colors=[(230, 60, 50, 120)], widths=[7.0], interpolation_mode="StepAfter"), static=True)
+        self.rec.log(f"{self.root}/estimate_error", rr.SeriesPoints(
+            names=["predicted - measured gain"], colors=[_OLD], marker_sizes=[3.0]), static=True)
+        self._scatter()  # the empty frame, until a visible candidate is measured on all seeds
         start = ("the given initial FSM" if c.get("initial") else
                  f"the winner of a race among {c.get('population')} random designs")
         race = (f"raced from {c.get('race_first')} seeds (paired test, alpha {c.get('race_alpha')})"
@@ -242,11 +284,19 @@ class SearchRecorder:
         self.gains = {_canon(c["fsm"]): float(c["delta"]) for c in visible}
         self._time()
         ranked = sorted(visible, key=lambda c: -float(c["delta"]))
+        # the bars: the contenders only (twice top-k), so that a long tail of poor predictions does not
+        # flatten the differences between them, at their rank (1 = largest predicted gain)
+        top = ranked[:2 * int(self.config.get("top_k", 3))]
+        ranks = np.arange(len(top), dtype=np.float64) + 0.5  # a bar spans [x, x + 1]: centred on its rank
         self.rec.log(f"{self.root}/neighbourhood/predictions",
-                     rr.BarChart(np.array([c["delta"] for c in ranked], dtype=np.float64), color=_NEW))
-        ess = [c.get("ess") for c in ranked]
+                     rr.BarChart(np.array([c["delta"] for c in top], dtype=np.float64), color=_NEW, abscissa=ranks))
+        ess = [c.get("ess") for c in top]
         if all(e is not None for e in ess):  # empty too when nothing is visible
-            self.rec.log(f"{self.root}/neighbourhood/ess", rr.BarChart(np.array(ess, dtype=np.float64)))
+            self.rec.log(f"{self.root}/neighbourhood/ess", rr.BarChart(np.array(ess, dtype=np.float64),
+                                                                        abscissa=ranks))
+        self.rec.log(f"{self.root}/neighbourhood/ranking", rr.TextDocument(
+            _ranking(self.iteration, candidates, ranked, len(top), chosen, event["slots"]),
+            media_type="text/markdown"))
         for c in candidates:  # the oracle ranker measured every open candidate, off budget
             if c.get("truth") is not None:
                 self.rec.log(f"{self.root}/scores/oracle", rr.Scalars(float(c["truth"])))
@@ -319,27 +369,47 @@ class SearchRecorder:
 
     def _scatter(self) -> None:
         """Every point so far as (predicted gain, measured gain) over the current, this iteration's
-        highlighted, with the diagonal predicted = measured and labelled axes."""
+        highlighted, with the diagonal predicted = measured.
+
+        The points keep their values (gains); a transform at `plot` maps the range of all points so
+        far onto a fixed PLOT_W x PLOT_H frame drawn in the view's own units, with axes, ticks, titles
+        and a legend. Frame and transform are static, re-logged with each point: a finished file shows
+        the final range at every time, so nothing rescales as the cursor moves."""
         import rerun as rr
 
-        path = f"{self.root}/estimate_vs_measured/plot"
-        xy = np.array([(e, m) for e, m, _, _ in self.points], dtype=np.float64)
-        lo, hi = float(xy.min()), float(xy.max())
-        pad = 0.08 * (hi - lo) if hi > lo else max(abs(hi), 1.0) * 0.1
+        root = f"{self.root}/estimate_vs_measured"
+        xy = np.array([(e, m) for e, m, _, _ in self.points] or [(-1.0, 1.0)], dtype=np.float64)  # none yet: +-1
+        lo, hi = min(float(xy.min()), 0.0), max(float(xy.max()), 0.0)
+        pad = 0.06 * (hi - lo) if hi > lo else 1.0
         lo, hi = lo - pad, hi + pad
-        colours = [_NEW if it == self.iteration else _OLD for _, _, it, _ in self.points]
-        labels = [f"it {it}: {label}" for _, _, it, label in self.points]
-        self.rec.log(f"{path}/points", rr.Points2D(xy, colors=colours, labels=labels, radii=[-5.0], show_labels=False,
-                                                   draw_order=30.0))
-        self.rec.log(f"{path}/diagonal", rr.LineStrips2D([[(lo, lo), (hi, hi)]], radii=[-1.0], colors=[(160, 160, 160)],
-                                                         labels=["predicted = measured"], show_labels=False))
-        ticks = np.linspace(lo + pad, hi - pad, 4)
-        span = hi - lo
-        self.rec.log(f"{path}/axes", rr.LineStrips2D([[(lo, lo), (hi, lo)], [(lo, lo), (lo, hi)]], radii=[-1.0],
-                                                     colors=[(220, 220, 220)]))
-        tick_xy = [(t, lo - 0.03 * span) for t in ticks] + [(lo - 0.06 * span, t) for t in ticks]
-        tick_labels = [f"{t:.3g}" for t in ticks] * 2
-        self.rec.log(f"{path}/ticks", rr.Points2D(
-            tick_xy + [(hi, lo - 0.09 * span), (lo, hi + 0.05 * span)],
-            labels=tick_labels + ["predicted gain →", "measured gain ↑"], radii=[-1.0], colors=[(220, 220, 220)],
-            show_labels=True))
+        sx, sy = PLOT_W / (hi - lo), PLOT_H / (hi - lo)  # view units per unit of gain; view y points down
+        self.rec.log(f"{root}/plot", rr.Transform3D(translation=(-lo * sx, lo * sy, 0.0), scale=(sx, -sy, 1.0)),
+                     static=True)
+        if self.points:
+            colours = [_NEW if it == self.iteration else _OLD for _, _, it, _ in self.points]
+            labels = [f"it {it}: {label}" for _, _, it, label in self.points]
+            self.rec.log(f"{root}/plot/points", rr.Points2D(xy, colors=colours, labels=labels, radii=[-5.0],
+                                                            show_labels=False, draw_order=30.0))
+        self.rec.log(f"{root}/plot/diagonal", rr.LineStrips2D([[(lo, lo), (hi, hi)]], radii=[-1.0],
+                                                              colors=[(160, 160, 160)], show_labels=False,
+                                                              labels=["predicted = measured"]), static=True)
+        self.rec.log(f"{root}/plot/zero", rr.LineStrips2D([[(lo, 0.0), (hi, 0.0)], [(0.0, lo), (0.0, hi)]],
+                                                          radii=[-0.5], colors=[(90, 90, 90)]), static=True)
+        grey = (220, 220, 220)
+        ticks = np.linspace(lo + pad, hi - pad, 5)
+        frame = f"{root}/frame"
+        self.rec.log(f"{frame}/axes", rr.LineStrips2D([[(0.0, 0.0), (PLOT_W, 0.0)], [(0.0, 0.0), (0.0, -PLOT_H)]],
+                                                      radii=[-1.0], colors=[grey]), static=True)
+        x_ticks = [((t - lo) * sx, 0.04) for t in ticks]
+        y_ticks = [(-0.14, -(t - lo) * sy) for t in ticks]
+        self.rec.log(f"{frame}/ticks", rr.Points2D(x_ticks + y_ticks, labels=[f"{t:.3g}" for t in ticks] * 2,
+                                                   radii=[-0.5], colors=[_TEXT], show_labels=True), static=True)
+        self.rec.log(f"{frame}/titles", rr.Points2D(
+            [(PLOT_W / 2, 0.17), (0.8, -PLOT_H - 0.12)], labels=["predicted gain over the current →",
+                                                                  "↑ measured gain over the current"],
+            radii=[-0.5], colors=[_TEXT], show_labels=True), static=True)
+        x = PLOT_W + 0.8
+        self.rec.log(f"{frame}/legend", rr.Points2D(
+            [(x, -PLOT_H + 0.05), (x, -PLOT_H + 0.3), (x, -PLOT_H + 0.55)],
+            labels=["this iteration", "earlier iterations", "line: predicted = measured"],
+            colors=[_NEW, _OLD, _TEXT], radii=[-5.0, -5.0, -0.5], show_labels=True), static=True)
