@@ -28,6 +28,7 @@ from __future__ import annotations
 import argparse
 import json
 import platform
+import re
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -141,6 +142,8 @@ def run_arm(scenario: Scenario, arm: str, seed: int, scale: Scale, runs_dir: Pat
             pool: ProcessPoolExecutor) -> tuple[Path, float]:
     """Run (or resume, or skip if finished) one search; returns its run directory and the wall time spent now."""
     out = runs_dir / scenario.name / arm / f"seed-{seed}"
+    if out.exists() and not finished(arm, out):
+        print(f"{scenario.name} {arm} seed {seed}: resuming ({out})", flush=True)
     started = time.perf_counter()
     if arm == "irace":
         from benchmarks.irace.run_irace import run_irace
@@ -180,7 +183,7 @@ def curve(traj: list[tuple[int, str]], points: list[int], mission: str, tests: T
 
 
 def report(scale_name: str, scale: Scale, runs_dir: Path, pool: ProcessPoolExecutor, wall: dict[str, float],
-           command: str) -> str:
+           command: str, wall_log: Path | None = None) -> str:
     tests = TestScores(runs_dir / "test_scores.jsonl", scale)
     lines = [f"# search_efficiency.py --scale {scale_name}: best-so-far TEST score (mean over {scale.test_runs} "
              f"fresh seeds) against runs spent",
@@ -214,8 +217,33 @@ def report(scale_name: str, scale: Scale, runs_dir: Path, pool: ProcessPoolExecu
     if wall:
         lines.append("\n# wall time of the searches run by this invocation (s): "
                      + ", ".join(f"{k} {v:.0f}" for k, v in wall.items()))
+    if wall_log is not None and wall_log.exists():
+        lines += wall_times(wall_log)
     _plot(figure, HERE / "results" / f"search_efficiency_{scale_name}.png")
     return "\n".join(lines) + "\n"
+
+
+_DONE = re.compile(r"^(\S+) (\S+) seed (\d+): (done in (\d+) s|resuming)")
+
+
+def wall_times(log: Path) -> list[str]:
+    """Wall time of each search, summed over the invocations logged in `log` (a resumed search logs the
+    time spent since it resumed; one killed before it logged anything is marked with >=)."""
+    spent: dict[str, int] = {}
+    partial: set[str] = set()
+    for line in log.read_text().splitlines():
+        match = _DONE.match(line)
+        if match:
+            key = f"{match[1]} {match[2]} seed {match[3]}"
+            if match[5] is None:  # resumed: the time before the kill is not in the log
+                partial.add(key)
+            else:
+                spent[key] = spent.get(key, 0) + int(match[5])
+    out = [f"\n# wall time per search (s), from {log.name} (2 workers on 2 cores; other work shared the cores "
+           "during part of the runs); >= marks a search resumed after a kill (its time before the kill is "
+           "not logged)"]
+    out += [f"#   {key}: {'>=' if key in partial else ''}{t}" for key, t in spent.items()]
+    return out
 
 
 def targets(figure: dict[str, dict[str, tuple[list[int], np.ndarray]]]) -> list[str]:
@@ -312,6 +340,7 @@ def main() -> None:
     parser.add_argument("--scenarios", nargs="+", help="only these scenarios (default: all of the scale)")
     parser.add_argument("--arms", nargs="+", help="only these arms")
     parser.add_argument("--report-only", action="store_true", help="no new searches: tables and figures so far")
+    parser.add_argument("--wall-log", type=Path, help="the stdout log of the runs: its wall times go in the report")
     args = parser.parse_args()
     scale = SCALES[args.scale]
     runs_dir = args.runs_dir / args.scale
@@ -333,7 +362,7 @@ def main() -> None:
                         scores = curve(trajectory_of(arm, out), checkpoints(sc.budget), sc.mission, tests, pool)
                         print(f"{sc.name} {arm} seed {seed}: done in {spent:.0f} s ({out}); test curve "
                               + " ".join("-" if v is None else f"{v:.1f}" for v in scores), flush=True)
-        text = report(args.scale, scale, runs_dir, pool, wall, command)
+        text = report(args.scale, scale, runs_dir, pool, wall, command, args.wall_log)
     print(text)
     (HERE / "results" / f"search_efficiency_{args.scale}.txt").write_text(text)
 
