@@ -52,6 +52,7 @@ RANKER_OPTIONS: dict[str, dict[str, Any]] = {  # arm name -> SearchConfig option
     "dwis": {"estimator": "dwis", "rank_by": "estimate", "invisible_slots": 0},
     "random": {"estimator": "random"},
     "all": {"estimator": "all"},
+    "strict": {"accept_alpha": 0.05},  # the default, counting only race winners a paired t-test backs
 }
 
 
@@ -78,7 +79,7 @@ class Scale:
 SCALES = {
     "full": Scale(2500, 20, 10, 30, (
         Scenario("foraging-random", "foraging", 2000, 5, ("default", "random", "irace")),
-        Scenario("foraging-elite", "foraging", 1000, 5, ("default", "dwis", "random", "all"), ELITE_947),
+        Scenario("foraging-elite", "foraging", 1000, 5, ("default", "dwis", "random", "all", "strict"), ELITE_947),
         Scenario("aggregation-random", "aggregation", 1000, 3, ("default", "random", "irace")),
         Scenario("shelter-random", "shelter", 1000, 3, ("default", "random", "irace")),
     )),

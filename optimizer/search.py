@@ -72,6 +72,7 @@ class SearchConfig:
     invisible_ranker: str = "random"  # or an estimator that sees behaviour changes, e.g. "model"
     race_first: int = 2  # seeds of a race's first stage (0: no racing, every candidate on all --runs)
     race_alpha: float = 0.5  # level of the paired test that drops a candidate (0.5: as soon as it is behind)
+    accept_alpha: float = 1.0  # level of the paired test a race winner must pass to count (1: any higher mean)
     population: int = 32  # random designs raced for the start when there is no --initial
     sideways: int = 3  # most consecutive sideways moves (a candidate equal to the current)
     restart_designs: int = 1  # perturbations of the best raced for a restart point
@@ -96,6 +97,8 @@ class SearchConfig:
                 raise PfsmError(f"--{name.replace('_', '-')} must be >= 0, got {getattr(self, name)}")
         if not 0 < self.race_alpha < 1:
             raise PfsmError(f"--race-alpha must be strictly between 0 and 1, got {self.race_alpha}")
+        if not 0 < self.accept_alpha <= 1:
+            raise PfsmError(f"--accept-alpha must be in (0, 1], got {self.accept_alpha}")
         if self.budget < self.runs:
             raise PfsmError(f"--budget {self.budget} is smaller than --runs {self.runs}: "
                             "not even the initial FSM can be measured")
@@ -600,7 +603,10 @@ class _Search:
             entries = [_Entry(variants[i].fsm, info[i]["fsm"], variants[i].label, slot) for i, slot in chosen]
             survivors = self._race(entries, "candidate", scores) if entries else []
             winner = max(survivors, key=lambda e: e.scores.mean(), default=None)  # first of equals
-            improved = bool(winner is not None and winner.scores.mean() > scores.mean())
+            # the winner is the best of several noisy means: with accept_alpha < 1 it must also pass a
+            # one-sided paired t-test against the current, which cuts the winner's-curse acceptances
+            improved = bool(winner is not None and winner.scores.mean() > scores.mean()
+                            and (c.accept_alpha >= 1 or paired_worse_p(scores, winner.scores) < c.accept_alpha))
             level = bool(winner is not None and not improved and winner.scores.mean() == scores.mean())
             move = improved or (level and sideways < c.sideways)
             if winner is None:
@@ -609,6 +615,8 @@ class _Search:
             else:
                 diff = winner.scores.mean() - scores.mean()
                 why = (f"paired improvement {diff:+.4g} over {c.runs} seeds" if improved else
+                       f"best survivor {diff:+.4g} over {c.runs} seeds, not significant at {c.accept_alpha}"
+                       if diff > 0 else
                        f"sideways move {sideways + 1}/{c.sideways}: equal to the current on average" if move else
                        f"best survivor {diff:+.4g} against the current over {c.runs} seeds")
             self.log.emit({"event": "decision", "iteration": self.iteration, "accepted": move,

@@ -320,3 +320,17 @@ def test_slots_rank_visible_candidates_by_expected_gain_and_keep_a_share_for_the
                    if s == "invisible")
     raced_slots = {e["slot"] for e in log if e["event"] == "measure" and e["role"] == "candidate"}
     assert raced_slots <= {"visible", "invisible"} and raced_slots
+
+
+def test_a_strict_acceptance_counts_only_significant_race_winners(tmp_path):
+    for bad in (0.0, 1.5):
+        with pytest.raises(PfsmError, match="--accept-alpha"):
+            SearchConfig(**{**SMALL, "accept_alpha": bad})
+    lenient = search(SearchConfig(**{**SMALL, "budget": 80}), tmp_path / "lenient")
+    strict = search(SearchConfig(**{**SMALL, "budget": 80, "accept_alpha": 1e-12}),
+                    tmp_path / "strict")
+    decisions = [e for e in events(tmp_path / "strict") if e["event"] == "decision"]
+    refused = [e for e in decisions if e["mean"] is not None and e["mean"] > e["current_mean"] and not e["improved"]]
+    assert all("not significant at 1e-12" in e["reason"] for e in refused)
+    assert strict.accepted <= lenient.accepted
+    assert lenient.accepted > 0 and refused  # the test bites: some higher means were refused

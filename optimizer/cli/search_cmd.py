@@ -88,6 +88,9 @@ def search_command(
     race_alpha: Annotated[float, typer.Option("--race-alpha", help="Level of the one-sided paired t-test "
                                               "that drops a raced candidate (0.5: as soon as it is behind).")]
     = _D["race_alpha"],
+    accept_alpha: Annotated[float, typer.Option("--accept-alpha", help="Level of the one-sided paired t-test a "
+                                                "race winner must pass to count as an improvement (1: any higher "
+                                                "mean).")] = _D["accept_alpha"],
     population: Annotated[int, typer.Option(help="Random designs raced for the start (without --initial).")]
     = _D["population"],
     sideways: Annotated[int, typer.Option(help="Most consecutive sideways moves (equal mean) off a plateau.")]
