@@ -26,7 +26,16 @@ from estimators._core import (
     list_estimators,
     register_estimator,
 )
-from estimators.metrics import nse, p_k, p_k_perfect, p_k_random, pearson, spearman
+from estimators.metrics import (
+    interval_coverage,
+    mean_within_spearman,
+    nse,
+    p_k,
+    p_k_perfect,
+    p_k_random,
+    pearson,
+    spearman,
+)
 from sim.fsm import FSM, Variant
 from sim.trace import TraceSet
 
@@ -57,4 +66,4 @@ def rank(name: str, behaviour: FSM | None, targets: Sequence[FSM | Variant], tra
 
 __all__ = ["estimate", "improvement", "Improvement", "rank", "list_estimators", "register_estimator",
            "Neighbourhood", "Prediction", "RunStats", "EstimatorError", "nse", "pearson", "spearman", "p_k",
-           "p_k_random", "p_k_perfect"]
+           "p_k_random", "p_k_perfect", "mean_within_spearman", "interval_coverage"]

@@ -1,4 +1,5 @@
-"""How the thesis scores estimators (estimators.md section 4): NSE, Pearson, Spearman, p_k(N)."""
+"""How the thesis scores estimators (estimators.md section 4): NSE, Pearson, Spearman, p_k(N);
+plus the within-base mean Spearman and the coverage of predicted intervals."""
 
 from __future__ import annotations
 
@@ -86,3 +87,46 @@ def p_k_random(j_orig: float, measured: npt.ArrayLike, k: int) -> float:
     n = J.size
     prob = np.array([math.comb(j - 1, k - 1) for j in range(1, n + 1)], dtype=np.float64) / math.comb(n, k)
     return float((j_orig - float(prob @ J)) / j_orig)
+
+
+def mean_within_spearman(measured: npt.ArrayLike, predicted: npt.ArrayLike, groups: npt.ArrayLike) -> tuple[float, int]:
+    """Spearman correlation within each group (the targets of one base), averaged over groups.
+
+    Returns (mean, number of groups averaged). A group with fewer than 2 targets, a non-finite
+    prediction, or measured or predicted values all equal (Spearman undefined) is left out; (nan, 0)
+    if none is left.
+    """
+    J = np.asarray(measured, dtype=np.float64).ravel()
+    P = np.asarray(predicted, dtype=np.float64).ravel()
+    G = np.asarray(groups).ravel()
+    if not J.size == P.size == G.size:
+        raise EstimatorError(f"{J.size} measured scores, {P.size} predictions and {G.size} group labels")
+    values = []
+    for g in dict.fromkeys(G.tolist()):
+        inside = G == g
+        j, p = J[inside], P[inside]
+        if j.size >= 2 and np.all(np.isfinite(p)) and np.ptp(j) > 0 and np.ptp(p) > 0:
+            values.append(spearman(j, p))
+    return (float(np.mean(values)), len(values)) if values else (math.nan, 0)
+
+
+def interval_coverage(measured: npt.ArrayLike, low: npt.ArrayLike, high: npt.ArrayLike,
+                      measured_se: npt.ArrayLike | None = None, z: float = 1.96) -> float:
+    """Share of targets whose measured mean lies inside its predicted interval [low, high].
+
+    The measured mean is itself noisy (standard error `measured_se`): with it, each interval is
+    widened by z * se on both sides, so a target counts as covered when the interval reaches the
+    measured mean's own z-interval. Targets without an interval (nan bounds) are left out; nan if none is left.
+    """
+    J = np.asarray(measured, dtype=np.float64).ravel()
+    lo = np.asarray(low, dtype=np.float64).ravel()
+    hi = np.asarray(high, dtype=np.float64).ravel()
+    se = np.zeros_like(J) if measured_se is None else np.asarray(measured_se, dtype=np.float64).ravel()
+    if not J.size == lo.size == hi.size == se.size:
+        raise EstimatorError(f"{J.size} measured scores, {lo.size} lows, {hi.size} highs and {se.size} errors")
+    known = ~(np.isnan(lo) | np.isnan(hi) | np.isnan(J))
+    if not known.any():
+        return math.nan
+    widen = z * np.nan_to_num(se[known], nan=0.0)
+    inside = (lo[known] - widen <= J[known]) & (J[known] <= hi[known] + widen)
+    return float(np.mean(inside))

@@ -18,15 +18,27 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from optimizer.mutations import MIXES, MutationContext, neighbourhood, transition_activity, vary_params
+from optimizer.mutations import (
+    MIXES,
+    MutationContext,
+    is_valid_design,
+    neighbourhood,
+    transition_activity,
+    vary_params,
+)
 from sim.errors import PfsmError
 from sim.fsm import FSM, Variant, emit_fsm, remove_state
 from sim.trace import TraceSet
 
-TARGET_KINDS = ("params-mild", "params-drastic", "removal", "random", "neighbourhood", "behaviour")
+TARGET_KINDS = ("params-mild", "params-drastic", "removal", "random", "neighbourhood", "behaviour", "transition")
 _SIGMA = {"params-mild": 0.1, "params-drastic": 0.4}
 #: the mutations that change what a state does, not when it leaves: invisible to importance sampling
 BEHAVIOUR_MIX = {"change_behaviour": 1.0, "change_behaviour_param": 1.0, "add_state": 1.0}
+#: the mutations that change a transition's existence, ends or condition (not the thesis's variation)
+TRANSITION_MIX = {"add_transition": 1.0, "remove_transition": 1.0, "change_transition_end": 1.0,
+                  "change_condition": 1.0, "change_condition_param": 1.0}
+_MIX_OF_KIND = {"behaviour": BEHAVIOUR_MIX, "transition": TRANSITION_MIX, "random": MIXES["kuckling"],
+                "neighbourhood": MIXES["all"]}
 
 EstimatorSpec = str | tuple[str, str, dict]  # a name, or (label, name, options) for a variant
 
@@ -40,18 +52,22 @@ def make_targets(base: FSM, traces: TraceSet, kind: str, count: int, rng: np.ran
     removal: every single-state removal (the thesis keeps them even when states become
     unreachable); random: mutations by the Kuckling et al. operators; neighbourhood: what the
     search draws (every operator, the thesis's variation included); behaviour: the operators that
-    change a state's behaviour module or parameter, or add a state (`BEHAVIOUR_MIX`).
+    change a state's behaviour module or parameter, or add a state (`BEHAVIOUR_MIX`); transition:
+    the operators that add, remove, re-route or re-condition a transition (`TRANSITION_MIX`).
+    A base outside the design space (elite 615 has an unreachable state) gets mutants that need not
+    be valid designs either; a valid base gets valid ones only.
     """
     if kind == "removal":
         return [remove_state(base, k) for k in range(base.n_states)] if base.n_states > 1 else []
-    if kind in ("random", "neighbourhood", "behaviour"):  # neighbourhood: as the search draws it (every operator)
-        mix = BEHAVIOUR_MIX if kind == "behaviour" else MIXES["kuckling" if kind == "random" else "all"]
-        ctx = MutationContext(max_states=max(max_states, base.n_states), activity=transition_activity(traces))
-        return neighbourhood(base, rng, count, mix=mix, context=ctx)
+    limit = max(max_states, base.n_states)
+    valid = is_valid_design(base, limit)  # if not (e.g. an unreachable state), its mutants need not be valid
+    if kind in _MIX_OF_KIND:  # neighbourhood: as the search draws it (every operator)
+        ctx = MutationContext(max_states=limit, activity=transition_activity(traces), valid_only=valid)
+        return neighbourhood(base, rng, count, mix=_MIX_OF_KIND[kind], context=ctx)
     if kind not in _SIGMA:
         raise PfsmError(f"unknown target kind {kind!r}; known: {', '.join(TARGET_KINDS)}")
-    ctx = MutationContext(max_states=max(max_states, base.n_states), activity=transition_activity(traces),
-                          sigma=_SIGMA[kind])
+    ctx = MutationContext(max_states=limit, activity=transition_activity(traces), sigma=_SIGMA[kind],
+                          valid_only=valid)
     seen, out = {emit_fsm(base, with_id=False)}, []
     for _ in range(50 * count):
         if len(out) == count:
@@ -76,6 +92,8 @@ class EstimatorScore:
     p_k: list[float]  # k = 1..4
     seconds_per_target: float
     mean_ess: float | None = None
+    ess: list[float | None] = field(default_factory=list)  # per target
+    intervals: list[tuple[float, float] | None] = field(default_factory=list)  # per target (when ci=True)
 
 
 @dataclass(frozen=True)
@@ -94,7 +112,8 @@ class PredictionResult:
 
 
 def score_predictions(measured: Sequence[float], base_mean: float, name: str, predictions: Sequence[float],
-                      seconds: float, ess: Sequence[float | None] = ()) -> EstimatorScore:
+                      seconds: float, ess: Sequence[float | None] = (),
+                      intervals: Sequence[tuple[float, float] | None] = ()) -> EstimatorScore:
     """NSE, correlations, top-3 hit and p_k of one estimator's predictions."""
     from estimators import nse, p_k, pearson, spearman
 
@@ -106,7 +125,9 @@ def score_predictions(measured: Sequence[float], base_mean: float, name: str, pr
     valid_ess = [e for e in ess if e is not None]
     return EstimatorScore(name, [float(p) for p in P], float(np.mean(nse(J, P))) if n else math.nan, *corr,
                           bool(n and np.any(J[top3] == J.max())), pk, seconds,
-                          float(np.mean(valid_ess)) if valid_ess else None)
+                          float(np.mean(valid_ess)) if valid_ess else None,
+                          [None if e is None else float(e) for e in ess],
+                          [None if i is None else (float(i[0]), float(i[1])) for i in intervals])
 
 
 def prediction_experiment(
@@ -114,12 +135,14 @@ def prediction_experiment(
     estimators: Sequence[EstimatorSpec] = ("dwis",), options: dict[str, dict] | None = None, runs: int = 30,
     seed: int = 0, steps: int = 2500, robots: int = 20, executor: Executor | None = None,
     targets: Sequence[Variant] | None = None, base_traces: TraceSet | None = None,
+    target_scores: Sequence[Sequence[float]] | None = None,
 ) -> PredictionResult:
     """Run the prediction protocol for one base FSM and one kind of targets.
 
     `estimators` holds names (with `options[name]`) or (label, name, options) variants; each is timed
     on a fresh `Neighbourhood` (its per-behaviour work included). `base_traces`, if given, must be
-    the base's runs on the protocol's seeds (so several kinds can share one simulation of the base).
+    the base's runs on the protocol's seeds (so several kinds can share one simulation of the base);
+    `target_scores`, if given (with `targets`), the targets' scores on those seeds (e.g. from a cache).
     """
     from estimators import Neighbourhood, p_k_perfect, p_k_random
     from sim import derive_seeds, run_many
@@ -131,8 +154,11 @@ def prediction_experiment(
         targets = make_targets(base, base_traces, kind, count, np.random.default_rng([seed, 1]))
     if not targets:
         raise PfsmError(f"no targets of kind {kind!r} for this base FSM")
-    target_scores = [run_many(t.fsm, mission, seeds, steps=steps, robots=robots, executor=executor).scores
-                     for t in targets]
+    if target_scores is None:
+        target_scores = [run_many(t.fsm, mission, seeds, steps=steps, robots=robots, executor=executor).scores
+                         for t in targets]
+    elif len(target_scores) != len(targets):
+        raise PfsmError(f"{len(target_scores)} score lists for {len(targets)} targets")
     measured = [float(np.mean(x)) for x in target_scores]
     measured_se = [float(np.std(x, ddof=1) / math.sqrt(len(x))) if len(x) > 1 else math.nan for x in target_scores]
     scores = []
@@ -142,7 +168,7 @@ def prediction_experiment(
         preds = Neighbourhood(base, list(targets), base_traces).estimate(name, **opts)
         seconds = (time.perf_counter() - started) / len(targets)
         scores.append(score_predictions(measured, base_traces.mean_score, label, [p.value for p in preds], seconds,
-                                        [p.ess for p in preds]))
+                                        [p.ess for p in preds], [p.interval for p in preds]))
     J, j0 = np.asarray(measured), base_traces.mean_score
     ks = range(1, min(4, len(J)) + 1)
     return PredictionResult(

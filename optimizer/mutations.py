@@ -44,6 +44,9 @@ class MutationContext:
     max_states: int = IRACE_MAX_STATES
     activity: npt.NDArray[np.int64] | None = None  # [state, j]: how often transition j fired in the traces
     sigma: float = 0.2  # std of the perturbation of a probability in `vary_params`
+    #: False: a mutation keeping the states need not be a valid design (for a base outside the design
+    #: space, e.g. an elite with an unreachable state, which the thesis's protocol mutates anyway)
+    valid_only: bool = True
 
 
 Operator = Callable[[FSM, np.random.Generator, MutationContext], "Variant | None"]
@@ -134,7 +137,7 @@ def _random_transition(fsm: FSM, rng: np.random.Generator) -> tuple[int, int, Tr
 
 
 def _same_states(fsm: FSM, new: FSM, label: str, ctx: MutationContext) -> Variant | None:
-    if new == fsm or not is_valid_design(new, ctx.max_states):
+    if new == fsm or (ctx.valid_only and not is_valid_design(new, ctx.max_states)):
         return None
     return Variant(new, tuple(range(fsm.n_states)), label)
 

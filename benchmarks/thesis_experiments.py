@@ -1,0 +1,728 @@
+"""The thesis's chapter-4 experiments at thesis scale, resumable, as a report with figures (issue 10).
+
+Prediction: for each base FSM, targets of several kinds (`optimizer.experiments.make_targets`):
+params-mild (the thesis's variants of the two most active transitions), removal (every single-state
+removal), behaviour (module or parameter changes, added states) and transition (added, removed,
+re-routed or re-conditioned transitions), 4 per kind; every target measured on the base's seeds
+(common random numbers) and predicted from the base's traces by every estimator, with its bootstrap
+interval (ci=True) and ESS. Local search: 10 bases x 30 neighbours drawn as the search draws them;
+p_k(N), k = 1..4, against the random and the perfect ranking.
+
+Every run goes through `optimizer.search.RunStore` in benchmarks/runs/thesis/<scale>/<mission>/
+(traces for the bases, scores only for the targets): a killed experiment loses no completed run, and
+running it again continues. The bases and targets are built once (deterministic given --seed) and
+stored there (targets-<experiment>.json); `--report-only` rebuilds the report without simulating.
+
+    B=benchmarks/thesis_experiments.py
+    .venv/bin/python $B --scale tiny --mission foraging --experiment prediction
+    .venv/bin/python $B --scale full --mission foraging --experiment prediction --workers 2   # run again to continue
+    .venv/bin/python $B --scale full --mission foraging --experiment prediction --report-only
+    .venv/bin/python $B --scale full --mission shelter --experiment local-search --workers 2
+
+Reports: docs/results/<experiment>-<mission>/ at full scale; at tiny scale under the run directory
+(not committed) unless --out is given. Each holds results.csv, PNG figures and report.md.
+"""
+
+from __future__ import annotations
+
+import os
+
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import argparse  # noqa: E402
+import csv  # noqa: E402
+import datetime  # noqa: E402
+import json  # noqa: E402
+import math  # noqa: E402
+import platform  # noqa: E402
+import shlex  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+import warnings  # noqa: E402
+from collections.abc import Callable, Sequence  # noqa: E402
+from concurrent.futures import Executor, ProcessPoolExecutor, as_completed  # noqa: E402
+from dataclasses import asdict, dataclass  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from benchmarks.prediction_quality import AGGREGATION, ELITES, SHELTER  # noqa: E402
+from estimators import interval_coverage, mean_within_spearman, nse, p_k, p_k_perfect, p_k_random  # noqa: E402
+from optimizer.experiments import PredictionResult, make_targets, prediction_experiment  # noqa: E402
+from optimizer.search import RunStore  # noqa: E402
+from sim import SimJob, derive_seeds, run_job  # noqa: E402
+from sim.errors import PfsmError  # noqa: E402
+from sim.fsm import Variant, emit_fsm, parse_fsm  # noqa: E402
+from sim.trace import Trace, TraceSet  # noqa: E402
+
+EXPERIMENTS = ("prediction", "local-search")
+MISSIONS = ("foraging", "aggregation", "shelter")
+KINDS = {"prediction": ("params-mild", "removal", "behaviour", "transition"), "local-search": ("neighbourhood",)}
+#: the thesis's estimators and the seed documents' (wis, pwis), each with its bootstrap interval
+ESTIMATORS = ("naive", "wis", "pwis", "dwis", "dawis", "ire", "pdis", "cwpdis", "model", "mis")
+SEARCH_RUNS = ROOT / "benchmarks/runs/search_efficiency/full"
+MIN_ACTIVE = 3  # prediction bases of aggregation and shelter: states robots occupy in the base's traces
+# The reference system (ARGoS), issue 10: within-base Spearman averaged over the 8 elites, NSE medians
+THESIS_SPEARMAN = {"params-mild": {"dwis": 0.70, "dawis": 0.93, "ire": 0.0, "cwpdis": -0.23, "model": 0.13,
+                                   "mis": 0.43},
+                   "removal": {"dwis": 0.67, "dawis": 0.80, "ire": 0.81, "cwpdis": 0.69, "model": -0.06, "mis": 0.29}}
+THESIS_NSE = {"params-mild": {"dwis": 1.28, "dawis": 1.33, "naive": 7.6},
+              "removal": {"dawis": 1.42, "dwis": 5.96, "ire": 8.86, "model": 20.1, "naive": 19.9}}
+Z = 1.96  # interval widening: z x the measured mean's standard error
+
+
+@dataclass(frozen=True)
+class Scale:
+    runs: int
+    steps: int
+    robots: int
+    per_kind: int  # targets per kind (removal: every single-state removal)
+    neighbours: int  # local search: neighbourhood size N
+    prediction_bases: int  # the thesis: 8 elites
+    local_bases: int  # the thesis: 10 neighbourhoods
+
+
+SCALES = {"tiny": Scale(3, 400, 6, 4, 8, 2, 2), "full": Scale(30, 2500, 20, 4, 30, 8, 10)}  # tiny: scores > 0
+WANTED = {"prediction": 8, "local-search": 10}
+
+
+# ---------------------------------------------------------------------------------------------
+# Bases
+
+
+def canonical(text: str) -> str:
+    return emit_fsm(parse_fsm(text, max_states=None), with_id=False)
+
+
+def search_bests(mission: str, search_runs: Path = SEARCH_RUNS) -> list[tuple[str, str, float]]:
+    """(name, FSM, mean) of every finished search of the search benchmark from random starts, best first."""
+    found = []
+    for path in sorted(search_runs.glob(f"{mission}-random/*/seed-*/events.jsonl")):
+        for line in reversed(path.read_text().splitlines()):
+            try:
+                event = json.loads(line)
+            except json.JSONDecodeError:
+                continue
+            if event.get("event") == "end" and event.get("best_fsm"):
+                found.append((f"{path.parent.parent.name}-{path.parent.name}", event["best_fsm"],
+                              float(event.get("best_mean") or 0.0)))
+            break
+    return sorted(found, key=lambda x: -x[2])
+
+
+def candidate_bases(experiment: str, mission: str, search_runs: Path) -> list[tuple[str, str]]:
+    """(name, canonical FSM) of the bases to try, in order, without duplicates."""
+    if mission == "foraging":
+        named = list(ELITES.items())
+        if experiment == "local-search":  # the 8 elites + the best FSMs the searches found
+            named += [(f"search-{n}", fsm) for n, fsm, _ in search_bests("foraging", search_runs)]
+    else:
+        named = [("prediction_quality", AGGREGATION if mission == "aggregation" else SHELTER)]
+        named += [(f"search-{n}", fsm) for n, fsm, _ in search_bests(mission, search_runs)]
+    out: dict[str, str] = {}
+    for name, fsm in named:
+        out.setdefault(canonical(fsm), name)
+    return [(name, fsm) for fsm, name in out.items()]
+
+
+def active_states(traces: TraceSet) -> int:
+    """States robots occupy at some step of the traces."""
+    return int(np.unique(traces.state).size)
+
+
+# ---------------------------------------------------------------------------------------------
+# Runs: every one through the RunStore
+
+
+class Measurer:
+    """Scores and traces of FSMs on the common seeds: from the store, else simulated (all missing runs at once).
+
+    `simulate` (a picklable SimJob -> Trace) runs a job; None refuses to simulate (--report-only).
+    """
+
+    def __init__(self, store: RunStore, seeds: Sequence[int], executor: Executor | None,
+                 simulate: Callable[[SimJob], Trace] | None = run_job) -> None:
+        self.store, self.seeds, self.executor, self.simulate = store, list(seeds), executor, simulate
+        self.simulated = 0
+        self.sim_wall = 0.0
+
+    def ensure(self, texts: Sequence[str], keep_traces: bool, what: str) -> None:
+        have = (lambda t, s: self.store.trace(t, s) is not None) if keep_traces else \
+            (lambda t, s: self.store.score(t, s) is not None)
+        jobs = [(t, s) for t in dict.fromkeys(texts) for s in self.seeds if not have(t, s)]
+        if not jobs:
+            return
+        if self.simulate is None:
+            raise PfsmError(f"{len(jobs)} runs of the {what} are missing: run the experiment without --report-only")
+        print(f"{what}: {len(jobs)} runs to simulate", file=sys.stderr, flush=True)
+        store, started, last = self.store, time.time(), time.time()
+        sim_jobs = [(SimJob(t, store.mission, s, store.steps, store.robots), t, s) for t, s in jobs]
+        if self.executor is None:
+            done = ((t, s, self.simulate(job)) for job, t, s in sim_jobs)
+        else:
+            futures = {self.executor.submit(self.simulate, job): (t, s) for job, t, s in sim_jobs}
+            done = ((*futures[f], f.result()) for f in as_completed(futures))
+        for n, (t, s, trace) in enumerate(done, 1):
+            store.put(t, s, trace, keep_traces)  # stored the moment it completes
+            self.simulated += 1
+            if time.time() - last > 60 or n == len(jobs):
+                last, rate = time.time(), n / max(time.time() - started, 1e-9)
+                print(f"  {what}: {n}/{len(jobs)} runs, {rate:.2f} runs/s, "
+                      f"{(len(jobs) - n) / rate / 60:.0f} min left", file=sys.stderr, flush=True)
+        self.sim_wall += time.time() - started
+
+    def scores(self, text: str) -> np.ndarray:
+        return np.array([self.store.score(text, s) for s in self.seeds], dtype=np.float64)
+
+    def traces(self, text: str) -> TraceSet:
+        return TraceSet.from_traces(text, self.store.mission, [self.store.trace(text, s) for s in self.seeds])
+
+
+# ---------------------------------------------------------------------------------------------
+# The plan: bases and targets, built once and stored
+
+
+def build_plan(run_dir: Path, experiment: str, mission: str, scale: Scale, seed: int, measurer: Measurer,
+               max_bases: int, search_runs: Path) -> dict:
+    """The bases and their targets (FSM, kind, state map, label): read back if stored, else built and stored."""
+    path = run_dir / f"targets-{experiment}.json"
+    config = {"experiment": experiment, "mission": mission, "scale": asdict(scale), "seed": seed,
+              "max_bases": max_bases}
+    if path.exists():
+        plan = json.loads(path.read_text())
+        if plan["config"] != config:
+            raise PfsmError(f"{path} was built for {plan['config']}, not {config}: use another run directory")
+        return plan
+    candidates = candidate_bases(experiment, mission, search_runs)
+    filtered = mission != "foraging" and experiment == "prediction"  # by their traces' active states
+    if not filtered:
+        candidates = candidates[:max_bases]
+    measurer.ensure([fsm for _, fsm in candidates], True, "bases")  # all at once: the workers stay busy
+    bases, skipped = [], []
+    for name, fsm in candidates:
+        if len(bases) == max_bases:
+            break
+        traces = measurer.traces(fsm)
+        active = active_states(traces)
+        if filtered and active < MIN_ACTIVE:
+            skipped.append({"name": name, "fsm": fsm, "active_states": active})
+            continue
+        base, targets = parse_fsm(fsm, max_states=None), []
+        for k, kind in enumerate(KINDS[experiment]):
+            count = scale.neighbours if kind == "neighbourhood" else scale.per_kind
+            rng = np.random.default_rng([seed, len(bases), k])
+            targets += [{"kind": kind, "fsm": emit_fsm(v.fsm, with_id=False), "state_map": list(v.state_map),
+                         "label": v.label} for v in make_targets(base, traces, kind, count, rng)]
+        bases.append({"name": name, "fsm": fsm, "n_states": base.n_states, "active_states": active,
+                      "targets": targets})
+    plan = {"config": config, "bases": bases, "skipped": skipped}
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(plan, indent=1))
+    os.replace(tmp, path)
+    return plan
+
+
+# ---------------------------------------------------------------------------------------------
+# The experiment
+
+
+def run_experiment(experiment: str, mission: str, scale: Scale, run_dir: Path, *, workers: int = 2, seed: int = 0,
+                   simulate: Callable[[SimJob], Trace] | None = run_job, max_bases: int | None = None,
+                   search_runs: Path = SEARCH_RUNS) -> tuple[dict, list[PredictionResult], dict]:
+    """Simulate what is missing, then predict: (plan, one PredictionResult per base and kind, session times)."""
+    started, cpu0 = time.time(), _cpu()
+    store = RunStore(run_dir, mission, scale.steps, scale.robots)
+    seeds = derive_seeds(seed, scale.runs)
+    cap = max_bases or (scale.prediction_bases if experiment == "prediction" else scale.local_bases)
+    pool = ProcessPoolExecutor(workers) if workers > 1 and simulate is not None else None
+    sim = Measurer(store, seeds, pool, simulate)
+    try:
+        plan = build_plan(run_dir, experiment, mission, scale, seed, sim, cap, search_runs)
+        sim.ensure([b["fsm"] for b in plan["bases"]], True, "bases")
+        sim.ensure([t["fsm"] for b in plan["bases"] for t in b["targets"]], False, "targets")
+    except BaseException:
+        store.close()
+        raise
+    finally:
+        if pool is not None:
+            pool.shutdown(cancel_futures=True)
+    sim_wall = time.time() - started
+    m = Measurer(store, seeds, None, None)  # every run is there now: read only
+    results = []
+    specs = [(name, name, {"ci": True}) for name in ESTIMATORS]
+    for b in plan["bases"]:
+        base, traces = parse_fsm(b["fsm"], max_states=None), m.traces(b["fsm"])
+        for kind in KINDS[experiment]:
+            ts = [t for t in b["targets"] if t["kind"] == kind]
+            if not ts:
+                continue
+            variants = [Variant(parse_fsm(t["fsm"], max_states=None), tuple(t["state_map"]), t["label"]) for t in ts]
+            results.append(prediction_experiment(
+                base, mission, kind=kind, estimators=specs, runs=scale.runs, seed=seed, steps=scale.steps,
+                robots=scale.robots, targets=variants, base_traces=traces,
+                target_scores=[m.scores(t["fsm"]) for t in ts]))
+    store.close()
+    session = {"experiment": experiment, "date": datetime.datetime.now().isoformat(timespec="seconds"),
+               "wall_s": time.time() - started, "cpu_s": _cpu() - cpu0, "sim_wall_s": sim_wall,
+               "simulated": sim.simulated, "estimate_wall_s": time.time() - started - sim_wall}
+    return plan, results, session
+
+
+def _cpu() -> float:
+    t = os.times()
+    return t.user + t.system + t.children_user + t.children_system
+
+
+# ---------------------------------------------------------------------------------------------
+# Rows (the CSV) and the metrics computed from them
+
+
+def rows_of(plan: dict, results: list[PredictionResult], runs: int) -> list[dict]:
+    """One row per (base, target, kind): measured mean, std and standard error; per estimator its
+    prediction, interval and ESS."""
+    names = {b["fsm"]: b["name"] for b in plan["bases"]}
+    rows = []
+    for r in results:
+        for i, (fsm, label) in enumerate(zip(r.targets, r.labels, strict=True)):
+            se = r.measured_se[i]
+            row = {"base": names[r.base], "base_mean": r.base_mean, "kind": r.kind, "target": i, "label": label,
+                   "runs": runs, "measured_mean": r.measured[i], "measured_std": se * math.sqrt(runs),
+                   "measured_se": se}
+            for s in r.scores:
+                interval = s.intervals[i] if s.intervals else None
+                row[f"{s.estimator}_pred"] = s.predictions[i]
+                row[f"{s.estimator}_low"] = math.nan if interval is None else interval[0]
+                row[f"{s.estimator}_high"] = math.nan if interval is None else interval[1]
+                row[f"{s.estimator}_ess"] = math.nan if not s.ess or s.ess[i] is None else s.ess[i]
+            row["target_fsm"] = fsm
+            rows.append(row)
+    return rows
+
+
+def write_csv(rows: list[dict], path: Path) -> None:
+    def cell(x):
+        return f"{x:.6g}" if isinstance(x, float) else x
+
+    with open(path, "w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows({k: cell(v) for k, v in row.items()} for row in rows)
+
+
+def _col(rows: list[dict], key: str) -> np.ndarray:
+    return np.array([r[key] for r in rows], dtype=np.float64)
+
+
+def kinds_of(rows: list[dict]) -> list[str]:
+    return list(dict.fromkeys(r["kind"] for r in rows))
+
+
+def spearman_table(rows: list[dict]) -> dict[str, dict[str, tuple[float, int]]]:
+    """kind -> estimator -> (within-base Spearman averaged over bases, bases averaged)."""
+    out = {}
+    for kind in kinds_of(rows):
+        sel = [r for r in rows if r["kind"] == kind]
+        out[kind] = {e: mean_within_spearman(_col(sel, "measured_mean"), _col(sel, f"{e}_pred"),
+                                             [r["base"] for r in sel]) for e in ESTIMATORS}
+    return out
+
+
+def nse_median(rows: list[dict], estimator: str) -> float:
+    values = np.asarray(nse(_col(rows, "measured_mean"), _col(rows, f"{estimator}_pred")), dtype=np.float64)
+    known = values[~np.isnan(values)]  # an infinite prediction (pdis overflow) counts as a huge error
+    return float(np.median(known)) if known.size else math.nan
+
+
+def coverage(rows: list[dict], estimator: str, widened: bool) -> float:
+    return interval_coverage(_col(rows, "measured_mean"), _col(rows, f"{estimator}_low"),
+                             _col(rows, f"{estimator}_high"), _col(rows, "measured_se") if widened else None, Z)
+
+
+def p_k_table(rows: list[dict], ks: Sequence[int] = (1, 2, 3, 4)) -> dict[str, list[tuple[float, float, int]]]:
+    """Ranking (estimator, 'random', 'perfect') -> per k: (mean p_k over neighbourhoods, its standard error, count).
+
+    `rows` hold one neighbourhood per base (the local-search experiment)."""
+    per: dict[str, list[list[float]]] = {n: [[] for _ in ks] for n in (*ESTIMATORS, "random", "perfect")}
+    for base in dict.fromkeys(r["base"] for r in rows):
+        sel = [r for r in rows if r["base"] == base]
+        j0, J = sel[0]["base_mean"], _col(sel, "measured_mean")
+        if not j0 > 0:
+            continue
+        for i, k in enumerate(ks):
+            if k > J.size:
+                continue
+            per["random"][i].append(p_k_random(j0, J, k))
+            per["perfect"][i].append(p_k_perfect(j0, J, k))
+            for e in ESTIMATORS:
+                P = _col(sel, f"{e}_pred")
+                if not np.isnan(P).all():  # an undefined prediction ranks last
+                    per[e][i].append(p_k(j0, J, np.where(np.isnan(P), -np.inf, P), k))
+    return {n: [_mean_se(v) for v in vs] for n, vs in per.items()}
+
+
+def _mean_se(values: list[float]) -> tuple[float, float, int]:
+    if not values:
+        return math.nan, math.nan, 0
+    x = np.asarray(values)
+    return float(x.mean()), float(x.std(ddof=1) / math.sqrt(x.size)) if x.size > 1 else math.nan, int(x.size)
+
+
+def signal_to_noise(rows: list[dict], kind: str) -> float:
+    """Median over bases of (std of the targets' measured means) / (their rms standard error); < ~1: noise."""
+    ratios = []
+    for base in dict.fromkeys(r["base"] for r in rows if r["kind"] == kind):
+        sel = [r for r in rows if r["kind"] == kind and r["base"] == base]
+        if len(sel) < 2:
+            continue
+        noise = math.sqrt(float(np.nanmean(_col(sel, "measured_se") ** 2)))
+        spread = float(np.std(_col(sel, "measured_mean"), ddof=1))
+        ratios.append(spread / noise if noise > 0 else (math.inf if spread > 0 else math.nan))
+    return float(np.nanmedian(ratios)) if ratios and not np.all(np.isnan(ratios)) else math.nan
+
+
+# ---------------------------------------------------------------------------------------------
+# Figures
+
+
+def figures(rows: list[dict], out: Path, experiment: str) -> list[str]:
+    """The PNG figures (file names); none if matplotlib is missing."""
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        print("matplotlib is not installed (pip install 'pfsm[report]'): no figures", file=sys.stderr)
+        return []
+    names, kinds = [], kinds_of(rows)
+    # NSE boxplots per estimator, one panel per kind
+    fig, axes = plt.subplots(len(kinds), 1, figsize=(11, 3.2 * len(kinds)), squeeze=False)
+    for ax, kind in zip(axes[:, 0], kinds, strict=True):
+        sel = [r for r in rows if r["kind"] == kind]
+        data = []
+        for e in ESTIMATORS:
+            v = np.asarray(nse(_col(sel, "measured_mean"), _col(sel, f"{e}_pred")), dtype=np.float64).ravel()
+            data.append(np.maximum(v[np.isfinite(v)], 1e-6))
+        ax.boxplot(data, tick_labels=list(ESTIMATORS))
+        ax.set_yscale("log")
+        ax.set_ylabel("NSE (log; 0 at 1e-6)")
+        ax.set_title(f"{kind}: normalised squared error per target ({len(sel)} targets)")
+    fig.subplots_adjust(left=0.07, right=0.98, bottom=0.05, top=0.96, hspace=0.35)
+    fig.savefig(out / "nse_boxplot.png", dpi=90)
+    plt.close(fig)
+    names.append("nse_boxplot.png")
+    # estimate vs measured, one figure per kind, one panel per estimator, the diagonal
+    for kind in kinds:
+        sel = [r for r in rows if r["kind"] == kind]
+        J = _col(sel, "measured_mean")
+        bases = list(dict.fromkeys(r["base"] for r in sel))
+        colour = [bases.index(r["base"]) for r in sel]
+        fig, axes = plt.subplots(2, 5, figsize=(16, 6.6), squeeze=False)
+        for ax, e in zip(axes.ravel(), ESTIMATORS, strict=True):
+            P, lo, hi = _col(sel, f"{e}_pred"), _col(sel, f"{e}_low"), _col(sel, f"{e}_high")
+            ok = np.isfinite(P)
+            if ok.any():
+                err = np.vstack([np.clip(P - lo, 0, None), np.clip(hi - P, 0, None)])[:, ok]
+                ax.errorbar(J[ok], P[ok], yerr=np.nan_to_num(err), fmt="none", ecolor="0.75", lw=0.8, zorder=1)
+                ax.scatter(J[ok], P[ok], c=np.asarray(colour)[ok], cmap="tab10", vmin=0, vmax=9, s=14, zorder=2)
+                finite = np.concatenate([J, P[ok]])
+                lim = (float(finite.min()), float(finite.max()))
+                ax.plot(lim, lim, "k--", lw=0.8)
+            ax.set_title(e, fontsize=9)
+            ax.tick_params(labelsize=7)
+        fig.supxlabel("measured mean score")
+        fig.supylabel("prediction (bars: bootstrap interval)")
+        fig.suptitle(f"{kind}: estimate vs measured, colour = base, dashed = diagonal")
+        fig.subplots_adjust(left=0.06, right=0.99, bottom=0.09, top=0.9, wspace=0.25, hspace=0.3)
+        name = f"scatter_{kind}.png"
+        fig.savefig(out / name, dpi=80)
+        plt.close(fig)
+        names.append(name)
+    if experiment == "local-search":
+        table = p_k_table(rows)
+        ks = np.arange(1, 5)
+        fig, ax = plt.subplots(figsize=(8, 5))
+        for n, cells in table.items():
+            mean, se = np.array([c[0] for c in cells]), np.array([c[1] for c in cells])
+            style = {"random": dict(color="k", ls="--", lw=2), "perfect": dict(color="k", ls=":", lw=2)}.get(n, {})
+            ax.errorbar(ks + (0 if n in ("random", "perfect") else 0.02 * (ESTIMATORS.index(n) - 5)), mean,
+                        yerr=np.nan_to_num(se), capsize=3, marker="o", ms=3, label=n, **style)
+        ax.set_xticks(ks)
+        ax.set_xlabel("k (neighbours simulated, best predicted first)")
+        ax.set_ylabel("p_k(N) = (J_orig - best J in top k) / J_orig  (lower is better)")
+        ax.axhline(0, color="0.6", lw=0.6)
+        ax.set_title("p_k(N): mean over neighbourhoods, bars: standard error")
+        ax.legend(fontsize=7, ncol=2)
+        fig.subplots_adjust(left=0.11, right=0.98, bottom=0.1, top=0.93)
+        fig.savefig(out / "p_k.png", dpi=90)
+        plt.close(fig)
+        names.append("p_k.png")
+    return names
+
+
+# ---------------------------------------------------------------------------------------------
+# The report
+
+
+def fmt(x: float | None, digits: int = 2) -> str:
+    if x is None or (isinstance(x, float) and math.isnan(x)):
+        return "-"
+    return f"{x:.{digits}f}" if abs(x) < 1000 else f"{x:.3g}"
+
+
+def _md_table(header: list[str], lines: list[list[str]]) -> list[str]:
+    return ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)] + ["| " + " | ".join(x) + " |"
+                                                                             for x in lines]
+
+
+def _best(values: dict[str, float], lowest: bool = False) -> str:
+    """'name (value)' of the best defined value, or 'none defined'."""
+    defined = {k: v for k, v in values.items() if v is not None and not math.isnan(v)}
+    if not defined:
+        return "none defined"
+    name = (min if lowest else max)(defined, key=defined.get)
+    return f"{name} ({fmt(defined[name])})"
+
+
+def _compare(a: float, b: float, better: str, worse: str) -> str:
+    return "undefined here" if math.isnan(a) or math.isnan(b) else (better if a > b else worse)
+
+
+def thesis_comparison(rows: list[dict], mission: str, experiment: str) -> list[str]:
+    """The thesis's findings against ours, in words."""
+    sp, kinds = spearman_table(rows), kinds_of(rows)
+    out = []
+    if experiment == "local-search":
+        table = p_k_table(rows)
+        best = min(ESTIMATORS, key=lambda e: np.nan_to_num(table[e][0][0], nan=np.inf))
+        out.append(f"- Local search: the thesis asks whether simulating an estimator's top k of N neighbours finds "
+                   f"the best one. Here the lowest mean p_1 is {best}'s ({fmt(table[best][0][0], 3)}), against "
+                   f"{fmt(table['random'][0][0], 3)} for a random ranking and {fmt(table['perfect'][0][0], 3)} for "
+                   f"the perfect one; at k = 4: {best} {fmt(table[best][3][0], 3)}, random "
+                   f"{fmt(table['random'][3][0], 3)}, perfect {fmt(table['perfect'][3][0], 3)}.")
+        return out
+    if "params-mild" in kinds:
+        sel = [r for r in rows if r["kind"] == "params-mild"]
+        d, n = nse_median(sel, "dwis"), nse_median(sel, "naive")
+        verdict = _compare(n, d, "reproduced (dwis closer)", "not reproduced (dwis not closer)")
+        out.append(f"- Parameter variants, values: the thesis finds D_WIS far closer than naive (NSE median 1.28 vs "
+                   f"7.6); here dwis {fmt(d)} vs naive {fmt(n)}: {verdict}.")
+        v = {e: sp["params-mild"][e][0] for e in ESTIMATORS}
+        out.append(f"- Parameter variants, ranking within a base: the thesis has dawis 0.93, dwis 0.70, mis 0.43, "
+                   f"ire 0 (it sees no parameter); here dawis {fmt(v['dawis'])}, dwis {fmt(v['dwis'])}, mis "
+                   f"{fmt(v['mis'])}, ire {fmt(v['ire'])}; the best here: {_best(v)}.")
+    if "removal" in kinds:
+        sel = [r for r in rows if r["kind"] == "removal"]
+        med = {e: nse_median(sel, e) for e in ESTIMATORS}
+        v = {e: sp["removal"][e][0] for e in ESTIMATORS}
+        out.append(f"- Removals, ranking within a base: the thesis has ire 0.81, dawis 0.80, cwpdis 0.69, dwis 0.67 "
+                   f"(IRE beats D_WIS); here ire {fmt(v['ire'])}, dawis {fmt(v['dawis'])}, cwpdis "
+                   f"{fmt(v['cwpdis'])}, dwis {fmt(v['dwis'])}: IRE "
+                   f"{_compare(v['ire'], v['dwis'], 'beats D_WIS (reproduced)', 'does not beat D_WIS')}; "
+                   f"the best here: {_best(v)}.")
+        out.append(f"- Removals, values: the thesis's NSE medians are dawis 1.42, dwis 5.96, ire 8.86, naive 19.9, "
+                   f"model 20.1; here dawis {fmt(med['dawis'])}, dwis {fmt(med['dwis'])}, ire {fmt(med['ire'])}, "
+                   f"naive {fmt(med['naive'])}, model {fmt(med['model'])}; the lowest here: "
+                   f"{_best(med, lowest=True)}.")
+    if mission == "shelter" and "params-mild" in kinds:
+        out.append(f"- Shelter: in the thesis no estimator ranks variants within a base better than chance (on bases "
+                   f"found by a random search); here the best within-base Spearman on variants: "
+                   f"{_best({e: sp['params-mild'][e][0] for e in ESTIMATORS})}.")
+    notes = {"behaviour": "importance sampling cannot see a changed behaviour module (same transition likelihood)",
+             "transition": "changed conditions and ends are seen by importance sampling only where they change the "
+                           "step likelihood of the recorded decisions"}
+    for kind, note in notes.items():
+        if kind in kinds:
+            out.append(f"- {kind} targets (not in the thesis): the best within-base Spearman: "
+                       f"{_best({e: sp[kind][e][0] for e in ESTIMATORS})}; {note}.")
+    return out
+
+
+def write_report(out: Path, plan: dict, rows: list[dict], experiment: str, mission: str, scale_name: str,
+                 command: str, sessions: list[dict], figure_names: list[str]) -> Path:
+    scale = Scale(**plan["config"]["scale"])
+    kinds = kinds_of(rows)
+    bases = plan["bases"]
+    wanted = WANTED[experiment]
+    per_kind = {k: sum(r["kind"] == k for r in rows) for k in kinds}
+    cap = plan["config"]["max_bases"]
+    wall = sum(s["wall_s"] for s in sessions)
+    cpu = sum(s["cpu_s"] for s in sessions)
+    simulated = sum(s["simulated"] for s in sessions)
+    sim_wall = sum(s["sim_wall_s"] for s in sessions if s["simulated"])
+    stored = (len(bases) + len(rows)) * scale.runs
+    lines = [f"# {experiment} experiment, {mission} ({scale_name} scale)", "",
+             f"Generated by `benchmarks/thesis_experiments.py` on {datetime.date.today().isoformat()}. Command:", "",
+             f"    {command}", "",
+             "## What was run", "",
+             f"- Scale: {scale_name}: {scale.runs} runs x {scale.steps} steps x {scale.robots} robots for every FSM "
+             f"(the base and each target, on the same {scale.runs} seeds derived from seed "
+             f"{plan['config']['seed']}); {stored} runs in all.",
+             f"- Bases: {len(bases)} (the thesis: {wanted})"
+             + ("" if len(bases) >= wanted else f"; **fewer than the thesis's {wanted}**: "
+                + (f"this scale takes at most {cap}" if len(bases) == cap else
+                   "no more candidates" + (f" with at least {MIN_ACTIVE} active states" if plan["skipped"] else "")
+                   + " were available"))
+             + ".",
+             "- Targets: " + ", ".join(f"{k} {n}" for k, n in per_kind.items())
+             + (f" (up to {scale.per_kind} per kind; removal: every single-state removal)" if experiment == "prediction"
+                else f" (N = {scale.neighbours} neighbours per base, drawn as the search draws them)") + ".",
+             f"- Estimators (each with its bootstrap interval over runs, ci=True, 200 resamples, 95%, and ESS): "
+             f"{', '.join(ESTIMATORS)}.",
+             f"- Machine: {os.cpu_count()} CPUs, {platform.machine()}, {platform.platform()}, python "
+             f"{platform.python_version()}. Time over {len(sessions)} session(s) (a resumed or report-only "
+             f"invocation is a session): wall {_duration(wall)}, CPU {_duration(cpu)} (workers included); "
+             f"{simulated} runs simulated in {_duration(sim_wall)} of wall"
+             + (f" ({simulated / sim_wall:.2f} runs/s)" if sim_wall > 0 else "") + ".",
+             ]
+    if scale_name != "full":
+        lines.append("- **Not thesis scale**: the numbers below check the machinery; they are no finding.")
+    lines += ["", "Sessions (a killed session records nothing; its completed runs count in the next one's "
+              "stored runs, not in its simulated ones):", ""]
+    lines += _md_table(["date", "command", "runs simulated", "wall", "CPU"],
+                       [[x["date"], f"`{x.get('command', '')}`", str(x["simulated"]), _duration(x["wall_s"]),
+                         _duration(x["cpu_s"])] for x in sessions])
+    lines += ["", "Bases:", ""]
+    means = {}
+    for r in rows:
+        means[r["base"]] = r["base_mean"]
+    lines += _md_table(["base", "states", "active states", "mean score", "targets"],
+                       [[b["name"], str(b["n_states"]), str(b["active_states"]), fmt(means.get(b["name"]), 3),
+                         str(len(b["targets"]))] for b in bases])
+    if plan["skipped"]:
+        lines += ["", f"Left out (fewer than {MIN_ACTIVE} active states): "
+                  + ", ".join(f"{s['name']} ({s['active_states']})" for s in plan["skipped"]) + "."]
+    sp = spearman_table(rows)
+    lines += ["", "## Ranking within a base: Spearman", "",
+              "Spearman correlation of predictions with measured means over the targets of one base and kind, "
+              "averaged over bases (in brackets: bases where it is defined; undefined where the predictions or "
+              "the measurements are all equal: naive, and ire on anything but removals, where the thesis reports 0). "
+              "Signal/noise: median over bases of the spread of "
+              "the targets' measured means over their standard error; below ~1 the targets differ by less than "
+              "the measurement noise, and no ranking can be checked.", ""]
+    lines += _md_table(["kind", *ESTIMATORS, "signal/noise"],
+                       [[k] + [f"{fmt(sp[k][e][0])} ({sp[k][e][1]})" for e in ESTIMATORS]
+                        + [fmt(signal_to_noise(rows, k))] for k in kinds])
+    lines += ["", "## Values: NSE medians", "",
+              "Median over targets of the normalised squared error (J - P)^2 / J (P^2 where J = 0).", ""]
+    lines += _md_table(["kind", *ESTIMATORS], [[k] + [fmt(nse_median([r for r in rows if r["kind"] == k], e))
+                                                      for e in ESTIMATORS] for k in kinds])
+    lines += ["", "## Interval coverage", "",
+              f"Share of targets whose measured mean lies inside the estimator's 95% bootstrap interval: raw / "
+              f"widened. The measured mean is itself an estimate (standard error se = std / sqrt({scale.runs})), "
+              f"so the widened check extends each interval by {Z} se on both sides: a target is covered when the "
+              f"interval reaches the measured mean's own 95% interval. The issue's goal is 90-97%.", ""]
+    lines += _md_table(["kind", *ESTIMATORS],
+                       [[k] + [f"{fmt(100 * coverage(sel, e, False), 0)} / {fmt(100 * coverage(sel, e, True), 0)}"
+                               for e in ESTIMATORS] for k in kinds for sel in [[r for r in rows if r["kind"] == k]]])
+    lines += ["", "## Effective sample size", "", "Median ESS over targets (- for estimators without weights).", ""]
+    lines += _md_table(["kind", *ESTIMATORS], [[k] + [fmt(_nanmedian(_col(sel, f"{e}_ess")), 1) for e in ESTIMATORS]
+                                               for k in kinds for sel in [[r for r in rows if r["kind"] == k]]])
+    if experiment == "local-search":
+        table = p_k_table(rows)
+        lines += ["", "## p_k(N)", "",
+                  f"p_k(N) = (J_orig - best measured J among the k neighbours ranked best by the estimator) / J_orig, "
+                  f"N = {scale.neighbours}; lower is better, negative = an improvement found. Mean over "
+                  f"neighbourhoods +- standard error (count).", ""]
+        lines += _md_table(["ranking", *(f"k={k}" for k in range(1, 5))],
+                           [[n] + [f"{fmt(c[0], 3)} +- {fmt(c[1], 3)} ({c[2]})" for c in cells]
+                            for n, cells in table.items()])
+    if experiment == "prediction":
+        lines += ["", "## The thesis (ARGoS) beside this run", "",
+                  "Within-base Spearman and NSE medians for parameter variants and removals; thesis values from "
+                  "issue 10 (8 foraging elites in ARGoS); - where the thesis gives none.", ""]
+        cells = []
+        for e in ESTIMATORS:
+            line = [e]
+            for k in ("params-mild", "removal"):
+                sel = [r for r in rows if r["kind"] == k]
+                here_sp = fmt(sp[k][e][0]) if k in sp else "-"
+                line += [fmt(THESIS_SPEARMAN[k].get(e)), here_sp, fmt(THESIS_NSE[k].get(e)),
+                         fmt(nse_median(sel, e)) if sel else "-"]
+            cells.append(line)
+        lines += _md_table(["estimator", "variants Spearman thesis", "here", "variants NSE thesis", "here",
+                            "removals Spearman thesis", "here", "removals NSE thesis", "here"], cells)
+    lines += ["", "## Comparison with the thesis", ""] + thesis_comparison(rows, mission, experiment)
+    if mission != "foraging":
+        lines.append("- The thesis's numbers are for foraging elites in ARGoS; this mission's bases are the project's "
+                     "own (hard-coded in benchmarks/prediction_quality.py and found by its searches).")
+    lines += ["", "## Figures", ""]
+    captions = {"nse_boxplot.png": "NSE per target, per estimator and kind (log scale)",
+                "p_k.png": "p_k(N) per estimator against the random and perfect rankings"}
+    for name in figure_names:
+        caption = captions.get(name, f"estimate vs measured, {name[len('scatter_'):-4]} targets")
+        lines += [f"![{caption}]({name})", ""]
+    lines += ["Data: [results.csv](results.csv), one row per (base, target, kind): measured mean, std and standard "
+              "error over the runs; per estimator `<name>_pred`, `<name>_low`, `<name>_high` (bootstrap interval) "
+              "and `<name>_ess`.", ""]
+    path = out / "report.md"
+    path.write_text("\n".join(lines))
+    return path
+
+
+def _duration(seconds: float) -> str:
+    return f"{seconds:.1f} s" if seconds < 120 else f"{seconds / 60:.1f} min" if seconds < 7200 else \
+        f"{seconds / 3600:.2f} h"
+
+
+def _nanmedian(x: np.ndarray) -> float:
+    x = x[np.isfinite(x)]
+    return float(np.median(x)) if x.size else math.nan
+
+
+# ---------------------------------------------------------------------------------------------
+# Command line
+
+
+def main(argv: Sequence[str] | None = None, simulate: Callable[[SimJob], Trace] | None = run_job) -> Path:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scale", choices=tuple(SCALES), default="tiny")
+    ap.add_argument("--mission", choices=MISSIONS, default="foraging")
+    ap.add_argument("--experiment", choices=EXPERIMENTS, default="prediction")
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--bases", type=int, help="at most this many bases (default: 8 for prediction, 10 for local "
+                                              "search; tiny: 2)")
+    ap.add_argument("--report-only", action="store_true", help="rebuild the report from the stored runs; simulate "
+                                                               "nothing")
+    ap.add_argument("--runs-dir", type=Path, default=ROOT / "benchmarks/runs/thesis",
+                    help="runs go to RUNS_DIR/<scale>/<mission>/")
+    ap.add_argument("--search-runs", type=Path, default=SEARCH_RUNS,
+                    help="the search benchmark's run directory (best FSMs as extra bases)")
+    ap.add_argument("--out", type=Path, help="report folder (default: docs/results/<experiment>-<mission> at full "
+                                             "scale, under the run directory otherwise)")
+    args = ap.parse_args(argv)
+    warnings.filterwarnings("ignore", message="An input array is nearly constant")  # scipy, on near-ties
+    scale = SCALES[args.scale]
+    run_dir = args.runs_dir / args.scale / args.mission
+    suffix = "" if args.scale == "full" else f"-{args.scale}"
+    out = args.out or ((ROOT / "docs/results" if args.scale == "full" else run_dir / "results")
+                       / f"{args.experiment}-{args.mission}{suffix}")
+    command = shlex.join([".venv/bin/python", "benchmarks/thesis_experiments.py", *argv])
+    plan, results, session = run_experiment(args.experiment, args.mission, scale, run_dir, workers=args.workers,
+                                            seed=args.seed, simulate=None if args.report_only else simulate,
+                                            max_bases=args.bases, search_runs=args.search_runs)
+    if not results:
+        raise PfsmError("no base with targets: nothing to report")
+    session["command"] = command
+    log = run_dir / f"sessions-{args.experiment}.jsonl"
+    with open(log, "a") as fh:
+        fh.write(json.dumps(session) + "\n")
+    sessions = [json.loads(line) for line in log.read_text().splitlines() if line.strip()]
+    out.mkdir(parents=True, exist_ok=True)
+    rows = rows_of(plan, results, scale.runs)
+    write_csv(rows, out / "results.csv")
+    names = figures(rows, out, args.experiment)
+    report = write_report(out, plan, rows, args.experiment, args.mission, args.scale, command, sessions, names)
+    print(f"report: {report} ({len(rows)} targets over {len(plan['bases'])} bases; this session simulated "
+          f"{session['simulated']} runs in {session['wall_s']:.0f} s)", file=sys.stderr)
+    return report
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,275 @@
+"""The thesis-experiments pipeline (benchmarks/thesis_experiments.py): metrics against hand-computed values,
+the pipeline end to end at a tiny scale, and resuming a killed experiment."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from benchmarks import thesis_experiments as te
+from estimators import interval_coverage, mean_within_spearman, nse, p_k, p_k_perfect, p_k_random
+from optimizer.experiments import make_targets
+from sim import derive_seeds, run_job, run_many
+from sim.errors import PfsmError
+from sim.fsm import parse_fsm
+
+ELITE_947 = parse_fsm(te.ELITES["947"])
+
+
+# -- metrics on fixed data ----------------------------------------------------------------------
+
+
+def test_nse_by_hand():
+    # (2 - 1)^2 / 2, J = 0: P^2, exact
+    assert np.allclose(nse([2.0, 0.0, 4.0], [1.0, 3.0, 4.0]), [0.5, 9.0, 0.0])
+
+
+def test_within_base_spearman_by_hand():
+    # base a: P ranks (1, 3, 2) against (1, 2, 3): d = (0, 1, 1), rho = 1 - 6 * 2 / (3 * 8) = 0.5
+    # base b: reversed, rho = -1; base c: measured all equal, undefined, left out
+    measured = [1, 2, 3, 1, 2, 3, 5, 5]
+    predicted = [1, 3, 2, 3, 2, 1, 1, 2]
+    groups = ["a", "a", "a", "b", "b", "b", "c", "c"]
+    mean, n = mean_within_spearman(measured, predicted, groups)
+    assert n == 2 and mean == pytest.approx(-0.25)
+    assert mean_within_spearman([1, 1], [1, 2], ["a", "a"]) == (pytest.approx(math.nan, nan_ok=True), 0)
+
+
+def test_p_k_by_hand():
+    j0, J, P = 10.0, [8.0, 12.0, 9.0, 11.0], [4.0, 1.0, 3.0, 2.0]  # ranked: 8, 9, 11, 12
+    assert [p_k(j0, J, P, k) for k in (1, 2, 3, 4)] == pytest.approx([0.2, 0.1, -0.1, -0.2])
+    assert p_k_perfect(j0, J, 1) == pytest.approx(-0.2)
+    # random: E[max] over the 6 pairs of {8, 9, 11, 12} = (9 + 11 + 12 + 11 + 12 + 12) / 6 = 67 / 6
+    assert p_k_random(j0, J, 2) == pytest.approx((10 - 67 / 6) / 10)
+    assert p_k_random(j0, J, 1) == pytest.approx(0.0)
+
+
+def test_interval_coverage_by_hand():
+    measured, low, high = [1.0, 2.0, 3.0, 4.0], [0.0, 2.5, 2.0, math.nan], [1.5, 3.0, 2.9, math.nan]
+    se = [0.0, 0.0, 0.1, 1.0]
+    # the 4th has no interval; raw: only the 1st is inside
+    assert interval_coverage(measured, low, high) == pytest.approx(1 / 3)
+    # widened by 1.96 se: the 3rd reaches 2.9 + 0.196 >= 3
+    assert interval_coverage(measured, low, high, se) == pytest.approx(2 / 3)
+    assert math.isnan(interval_coverage([1.0], [math.nan], [math.nan]))
+
+
+def _rows() -> list[dict]:
+    """Two bases of 3 targets each, one estimator column filled, every other copying it."""
+    data = [("a", 10.0, 8.0, 4.0, 7.0, 9.0, 0.5), ("a", 10.0, 12.0, 1.0, 11.0, 13.0, 0.5),
+            ("a", 10.0, 9.0, 3.0, 9.5, 10.0, 0.5),
+            ("b", 4.0, 2.0, 1.0, 1.0, 3.0, 0.1), ("b", 4.0, 6.0, 3.0, 2.0, 3.0, 0.1),
+            ("b", 4.0, 5.0, 2.0, 4.0, 6.0, 0.1)]
+    rows = []
+    for base, j0, J, P, lo, hi, se in data:
+        row = {"base": base, "base_mean": j0, "kind": "neighbourhood", "measured_mean": J, "measured_se": se}
+        for e in te.ESTIMATORS:
+            row.update({f"{e}_pred": P, f"{e}_low": lo, f"{e}_high": hi, f"{e}_ess": 1.0})
+        rows.append(row)
+    return rows
+
+
+def test_report_metrics_by_hand():
+    rows = _rows()
+    # base a: J (8, 12, 9) vs P (4, 1, 3): ranks (1, 3, 2) vs (3, 1, 2), d = (2, 2, 0): rho = 1 - 6 * 8 / 24 = -1
+    # base b: J (2, 6, 5) vs P (1, 3, 2): ranks (1, 3, 2) vs (1, 3, 2): rho = 1
+    assert te.spearman_table(rows)["neighbourhood"]["dwis"] == (pytest.approx(0.0), 2)
+    # p_1: a: top by P is J = 8: (10 - 8) / 10 = 0.2; b: J = 6: (4 - 6) / 4 = -0.5; mean -0.15, se 0.35
+    cells = te.p_k_table(rows)
+    assert cells["dwis"][0][:2] == (pytest.approx(-0.15), pytest.approx(0.35))
+    assert cells["perfect"][0][0] == pytest.approx(((10 - 12) / 10 + (4 - 6) / 4) / 2)
+    assert cells["dwis"][3][2] == 0  # k = 4 > N = 3: left out
+    # coverage raw: a: 8 in [7, 9], 12 in [11, 13], 9 in [9.5, 10] no; b: 2 in [1, 3], 6 not in [2, 3], 5 in [4, 6]
+    assert te.coverage(rows, "dwis", widened=False) == pytest.approx(4 / 6)
+    # widened: 9 >= 9.5 - 1.96 * 0.5; 6 > 3 + 0.196 still out
+    assert te.coverage(rows, "dwis", widened=True) == pytest.approx(5 / 6)
+    # NSE: (8-4)^2/8 = 2, (12-1)^2/12, (9-3)^2/9 = 4, (2-1)^2/2, (6-3)^2/6 = 1.5, (5-2)^2/5 = 1.8
+    assert te.nse_median(rows, "dwis") == pytest.approx((1.8 + 2.0) / 2)
+
+
+def test_transition_targets_change_only_transitions():
+    traces = run_many(ELITE_947, "foraging", derive_seeds(0, 2), steps=80, robots=6)
+    targets = make_targets(ELITE_947, traces, "transition", 6, np.random.default_rng(0))
+    assert len(targets) == 6
+    for t in targets:
+        assert [(s.behaviour, s.param) for s in t.fsm.states] == [(s.behaviour, s.param) for s in ELITE_947.states]
+        assert t.state_map == (0, 1, 2)
+        assert t.fsm != ELITE_947
+
+
+# -- the pipeline -------------------------------------------------------------------------------
+
+
+class Counting:
+    """A simulate function that counts its calls and, with `fail_after`, dies like a killed process."""
+
+    def __init__(self, fail_after: int | None = None) -> None:
+        self.calls, self.fail_after = 0, fail_after
+
+    def __call__(self, job):
+        if self.fail_after is not None and self.calls == self.fail_after:
+            raise KeyboardInterrupt("killed")
+        self.calls += 1
+        return run_job(job)
+
+
+def _argv(tmp: Path, experiment: str = "prediction", *extra: str) -> list[str]:
+    return ["--scale", "tiny", "--mission", "foraging", "--experiment", experiment, "--workers", "1", "--bases", "1",
+            "--runs-dir", str(tmp / "runs"), "--search-runs", str(tmp / "no-searches"), "--out",
+            str(tmp / "out" / experiment), *extra]
+
+
+def _refuse(job):
+    raise AssertionError(f"simulated {job}")
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("thesis")
+    sim = Counting()
+    report = te.main(_argv(tmp), simulate=sim)
+    return tmp, report, sim.calls
+
+
+def _read_csv(path: Path) -> list[dict]:
+    with open(path) as fh:
+        return list(csv.DictReader(fh))
+
+
+def test_prediction_end_to_end(tiny):
+    tmp, report, calls = tiny
+    out = report.parent
+    plan = json.loads((tmp / "runs/tiny/foraging/targets-prediction.json").read_text())
+    (base,) = plan["bases"]
+    assert base["name"] == "455" and base["n_states"] == 5
+    assert calls == te.SCALES["tiny"].runs * (1 + len(base["targets"]))  # every run once
+    rows = _read_csv(out / "results.csv")
+    assert len(rows) == len(base["targets"])
+    kinds = [r["kind"] for r in rows]
+    assert set(kinds) == set(te.KINDS["prediction"]) and kinds.count("removal") == 5
+    assert all(1 <= kinds.count(k) <= 4 for k in ("params-mild", "behaviour", "transition"))
+    columns = set(rows[0])
+    assert {"base", "target", "kind", "label", "measured_mean", "measured_std", "measured_se", "target_fsm"} <= columns
+    for e in te.ESTIMATORS:
+        assert {f"{e}_pred", f"{e}_low", f"{e}_high", f"{e}_ess"} <= columns
+    for r in rows:  # a finite prediction and interval
+        assert math.isfinite(float(r["dwis_pred"])) and float(r["dwis_low"]) <= float(r["dwis_high"])
+        assert r["target_fsm"] in {t["fsm"] for t in base["targets"]}
+    assert float(rows[0]["measured_std"]) == pytest.approx(float(rows[0]["measured_se"]) * math.sqrt(3), rel=1e-4)
+    text = report.read_text()
+    figures = sorted(p.name for p in out.glob("*.png"))
+    assert figures == sorted(["nse_boxplot.png"] + [f"scatter_{k}.png" for k in te.KINDS["prediction"]])
+    for name in figures + ["results.csv"]:
+        assert f"({name})" in text and (out / name).stat().st_size > 1000
+        if name.endswith(".png"):
+            assert (out / name).read_bytes()[:4] == b"\x89PNG"
+    for heading in ("Ranking within a base: Spearman", "NSE medians", "Interval coverage", "with the thesis"):
+        assert heading in text
+    assert "thesis_experiments.py --scale tiny" in text and "3 runs x 400 steps x 6 robots" in text
+    assert "| params-mild |" in text and "| removal |" in text
+
+
+def _run(tmp: Path, simulate):
+    """The experiment without its report (figures take seconds)."""
+    return te.run_experiment("prediction", "foraging", te.SCALES["tiny"], tmp / "runs/tiny/foraging", workers=1,
+                             simulate=simulate, max_bases=1, search_runs=tmp / "no-searches")
+
+
+def test_a_second_report_simulates_nothing(tiny):
+    tmp, report, _ = tiny
+    _, _, session = _run(tmp, _refuse)  # a plain rerun: everything is in the store
+    assert session["simulated"] == 0
+    before = (report.parent / "results.csv").read_text()
+    te.main(_argv(tmp, "prediction", "--report-only"))
+    assert (report.parent / "results.csv").read_text() == before  # the same estimates (fixed bootstrap seed)
+    sessions = (tmp / "runs/tiny/foraging/sessions-prediction.jsonl").read_text().splitlines()
+    assert [json.loads(s)["simulated"] > 0 for s in sessions] == [True, False]
+    assert "2 session(s)" in report.read_text()
+
+
+def test_report_only_refuses_missing_runs(tmp_path):
+    with pytest.raises(PfsmError, match="without --report-only"):
+        te.main(_argv(tmp_path, "prediction", "--report-only"))
+
+
+def test_an_experiment_interrupted_in_the_base_runs_resumes_without_redoing_runs(tiny, tmp_path):
+    _, _, total = tiny
+    with pytest.raises(KeyboardInterrupt):
+        _run(tmp_path, Counting(fail_after=2))  # the base has 3 runs: killed before the targets were built
+    resumed = Counting()
+    _, results, session = _run(tmp_path, resumed)
+    assert resumed.calls == session["simulated"] == total - 2
+    assert sum(len(r.targets) for r in results) == total // te.SCALES["tiny"].runs - 1
+    # the same targets as the uninterrupted experiment (deterministic given the seed)
+    tiny_plan = json.loads((tiny[0] / "runs/tiny/foraging/targets-prediction.json").read_text())
+    assert json.loads((tmp_path / "runs/tiny/foraging/targets-prediction.json").read_text()) == tiny_plan
+
+
+def test_a_sigkilled_experiment_resumes_without_redoing_runs(tiny, tmp_path):
+    _, _, total = tiny
+    scores = tmp_path / "runs/tiny/foraging/scores.jsonl"
+    proc = subprocess.Popen([sys.executable, str(Path(te.__file__)), *_argv(tmp_path)], stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.time() + 120
+        while time.time() < deadline and proc.poll() is None:  # wait until some target runs are stored
+            if scores.exists() and len(scores.read_text().splitlines()) >= 10:
+                break
+            time.sleep(0.05)
+        assert proc.poll() is None, "the experiment ended before it could be killed"
+        proc.send_signal(signal.SIGKILL)
+    finally:
+        proc.wait()
+    assert (tmp_path / "runs/tiny/foraging/targets-prediction.json").exists()
+    done = {(r["key"], r["seed"]) for r in map(json.loads, scores.read_text().splitlines()[:-1])}
+    resumed = Counting()
+    _run(tmp_path, resumed)
+    # every run stored before the kill is reused (the last score line may be cut; its trace, if any, is reused)
+    assert total - len(done) - 1 <= resumed.calls <= total - len(done)
+    assert len(done) >= 9 and resumed.calls < total
+    # the same targets as the uninterrupted experiment (deterministic given the seed)
+    tiny_plan = json.loads((tiny[0] / "runs/tiny/foraging/targets-prediction.json").read_text())
+    assert json.loads((tmp_path / "runs/tiny/foraging/targets-prediction.json").read_text()) == tiny_plan
+
+
+def test_another_configuration_needs_another_run_directory(tiny):
+    tmp, _, _ = tiny
+    with pytest.raises(PfsmError, match="another run directory"):
+        te.main([*_argv(tmp), "--bases", "2"], simulate=_refuse)  # the last --bases counts
+
+
+def test_local_search_end_to_end(tiny):
+    tmp, _, _ = tiny
+    sim = Counting()
+    report = te.main(_argv(tmp, "local-search"), simulate=sim)
+    n = te.SCALES["tiny"].neighbours
+    runs = tmp / "runs/tiny/foraging"
+    measured = {t["fsm"] for t in json.loads((runs / "targets-prediction.json").read_text())["bases"][0]["targets"]}
+    (base,) = json.loads((runs / "targets-local-search.json").read_text())["bases"]
+    new = {t["fsm"] for t in base["targets"]} - measured
+    # the base's runs, and any neighbour that was a prediction target, come from the shared store
+    assert len(base["targets"]) == n and sim.calls == len(new) * te.SCALES["tiny"].runs
+    rows = _read_csv(report.parent / "results.csv")
+    assert len(rows) == n and {r["kind"] for r in rows} == {"neighbourhood"}
+    text = report.read_text()
+    assert "(p_k.png)" in text and (report.parent / "p_k.png").exists()
+    assert "| random |" in text and "| perfect |" in text
+
+
+def test_an_elite_outside_the_design_space_gets_every_kind_of_target():
+    elite = parse_fsm(te.ELITES["615"])  # state 2 is unreachable: not a valid design, the thesis mutates it anyway
+    traces = run_many(elite, "foraging", derive_seeds(0, 2), steps=80, robots=6)
+    for kind in ("params-mild", "behaviour", "transition"):
+        targets = make_targets(elite, traces, kind, 4, np.random.default_rng(0))
+        assert len(targets) == 4 and all(t.state_map == (0, 1, 2, 3) for t in targets)
+    for t in make_targets(elite, traces, "params-mild", 4, np.random.default_rng(0)):  # only parameters change
+        assert [[(tr.target, tr.condition) for tr in s.transitions] for s in t.fsm.states] == \
+               [[(tr.target, tr.condition) for tr in s.transitions] for s in elite.states]
