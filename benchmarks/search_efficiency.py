@@ -184,7 +184,7 @@ def curve(traj: list[tuple[int, str]], points: list[int], mission: str, tests: T
 
 
 def report(scale_name: str, scale: Scale, runs_dir: Path, pool: ProcessPoolExecutor, wall: dict[str, float],
-           command: str, wall_log: Path | None = None) -> str:
+           command: str, wall_logs: list[Path] | None = None) -> str:
     tests = TestScores(runs_dir / "test_scores.jsonl", scale)
     lines = [f"# search_efficiency.py --scale {scale_name}: best-so-far TEST score (mean over {scale.test_runs} "
              f"fresh seeds) against runs spent",
@@ -218,8 +218,8 @@ def report(scale_name: str, scale: Scale, runs_dir: Path, pool: ProcessPoolExecu
     if wall:
         lines.append("\n# wall time of the searches run by this invocation (s): "
                      + ", ".join(f"{k} {v:.0f}" for k, v in wall.items()))
-    if wall_log is not None and wall_log.exists():
-        lines += wall_times(wall_log)
+    if wall_logs:
+        lines += wall_times(wall_logs)
     _plot(figure, HERE / "results" / f"search_efficiency_{scale_name}.png")
     return "\n".join(lines) + "\n"
 
@@ -227,12 +227,12 @@ def report(scale_name: str, scale: Scale, runs_dir: Path, pool: ProcessPoolExecu
 _DONE = re.compile(r"^(\S+) (\S+) seed (\d+): (done in (\d+) s|resuming)")
 
 
-def wall_times(log: Path) -> list[str]:
-    """Wall time of each search, summed over the invocations logged in `log` (a resumed search logs the
+def wall_times(logs: list[Path]) -> list[str]:
+    """Wall time of each search, summed over the invocations logged in `logs` (a resumed search logs the
     time spent since it resumed; one killed before it logged anything is marked with >=)."""
     spent: dict[str, int] = {}
     partial: set[str] = set()
-    for line in log.read_text().splitlines():
+    for line in (line for log in logs for line in log.read_text().splitlines()):
         match = _DONE.match(line)
         if match:
             key = f"{match[1]} {match[2]} seed {match[3]}"
@@ -240,7 +240,8 @@ def wall_times(log: Path) -> list[str]:
                 partial.add(key)
             else:
                 spent[key] = spent.get(key, 0) + int(match[5])
-    out = [f"\n# wall time per search (s), from {log.name} (2 workers on 2 cores; other work shared the cores "
+    names = ", ".join(log.name for log in logs)
+    out = [f"\n# wall time per search (s), from {names} (2 workers on 2 cores; other work shared the cores "
            "during part of the runs); >= marks a search resumed after a kill (its time before the kill is "
            "not logged)"]
     out += [f"#   {key}: {'>=' if key in partial else ''}{t}" for key, t in spent.items()]
@@ -341,7 +342,8 @@ def main() -> None:
     parser.add_argument("--scenarios", nargs="+", help="only these scenarios (default: all of the scale)")
     parser.add_argument("--arms", nargs="+", help="only these arms")
     parser.add_argument("--report-only", action="store_true", help="no new searches: tables and figures so far")
-    parser.add_argument("--wall-log", type=Path, help="the stdout log of the runs: its wall times go in the report")
+    parser.add_argument("--wall-log", type=Path, nargs="+", help="the stdout logs of the runs: their wall times go "
+                        "in the report")
     args = parser.parse_args()
     scale = SCALES[args.scale]
     runs_dir = args.runs_dir / args.scale
