@@ -71,7 +71,10 @@ def test_run_recording_reads_back_with_entities_rows_and_state_ids(tmp_path):
     labels = state_labels(parse_fsm(FSM3))
     assert labels == ["s0 exploration", "s1 stop", "s2 phototaxis"]
     context = rrd["run"].static["AnnotationContext:context"][0]
-    assert [(c["class_id"], c["class_description"]["info"]["label"]) for c in context] == list(enumerate(labels))
+    # the context's label is the state index, drawn on each robot (two states of one behaviour differ by it)
+    assert [(c["class_id"], c["class_description"]["info"]["label"]) for c in context] == [(0, "s0"), (1, "s1"),
+                                                                                          (2, "s2")]
+    assert rrd["run/arena/robots"].static["Points2D:show_labels"] == [True]
 
     robots = rrd["run/arena/robots"]
     assert robots.rows == {"step": T, "sim_time": T}
@@ -97,9 +100,16 @@ def test_run_recording_reads_back_with_entities_rows_and_state_ids(tmp_path):
     assert {"first": "s0", "second": "s0:t0"} in edges and {"first": "s0:t1", "second": "s2"} in edges
     assert graph.static["GraphNodes:show_labels"] == [True]
 
-    lanes = rrd["run/robot_states"]  # one entity, a lane (instance) per robot, one row per segment start
-    assert all(len(row) == R for row in lanes.columns["StateChange:state"])
-    assert lanes.times["step"][0] == 0 and lanes.times["step"] == sorted(lanes.times["step"])
+    # a lane per robot, an entity each, named r01..; a row where its own majority state changes
+    from viz.run import segments
+
+    window = max(1, T // 100)
+    for r, (starts, major) in enumerate(segments(trace.state, 3, window)):
+        lane = rrd[f"run/robot_states/r{r + 1:02d}"]
+        assert lane.times["step"] == starts.tolist() and lane.times["step"][0] == 0
+        assert [row[0] for row in lane.columns["StateChange:state"]] == [labels[k] for k in major]
+        assert all(a != b for a, b in zip(major, major[1:]))  # segments: a row only where the state changes
+    assert f"/run/robot_states/r{R + 1:02d}" not in rrd.entities
 
     arena = rrd["run/arena"]
     assert arena.static["Transform3D:scale"] == [[1.0, -1.0, 1.0]]  # drawn with +y up
@@ -227,6 +237,11 @@ def test_a_run_of_fsm_455_opens_on_plots_that_do_not_lie_and_a_legible_graph(tmp
     for path in shown_entities(rrd):
         assert blueprint.showing(path), f"{path} is in no view"
     assert blueprint.panels["time_panel"]["TimePanelBlueprint:timeline"] == ["step"]
+    # 20 lanes, each its own entity named r01..r20 (the name the viewer writes above it), all in one view
+    lanes = sorted(p for p in rrd.entities if p.startswith("/run/robot_states/"))
+    assert lanes == [f"/run/robot_states/r{r:02d}" for r in range(1, 21)]
+    lane_view = next(v for v in timed if v.kind == "StateTimeline")
+    assert all(lane_view.shows(p) for p in lanes)
 
     boxes = label_boxes(rrd, "run")
     assert len(boxes) == 5 + 11 and not overlapping(boxes)
@@ -238,7 +253,7 @@ def test_a_run_of_fsm_455_opens_on_plots_that_do_not_lie_and_a_legible_graph(tmp
 
     # the viewer panics on a glyph its font (Inter) lacks, e.g. "█": labels keep to Latin, Greek, arrows, "•"
     texts = [t for row in rrd["run/fsm"].columns["GraphNodes:labels"] for t in row]
-    texts += rrd["run/arena/legend"].static["Points2D:labels"] + rrd["run/robot_states"].static[
+    texts += rrd["run/arena/legend"].static["Points2D:labels"] + rrd["run/robot_states/r01"].static[
         "StateConfiguration:labels"] + rrd["run/arena/light"].static["Points2D:labels"]
     assert set("".join(texts)) <= SAFE_GLYPHS, set("".join(texts)) - SAFE_GLYPHS
 
@@ -256,8 +271,18 @@ def test_lanes_show_each_robots_majority_state_per_window():
 
     state = np.array([[0, 1, 0, 1, 1, 1, 2, 2, 2, 2],   # flips, then settles in 1, then 2
                       [2, 2, 2, 2, 2, 2, 2, 2, 2, 2]])
-    starts, major = segments(state, 3, window=3)
-    assert starts.tolist() == [0, 3, 6]
-    assert major.tolist() == [[0, 2], [1, 2], [2, 2]]  # windows [0 1 0] [1 1 1] [2 2 2] [2]
-    starts, major = segments(np.zeros((2, 7), dtype=np.int8), 2, window=3)
-    assert starts.tolist() == [0] and major.tolist() == [[0, 0]]  # no change: one segment
+    (starts0, major0), (starts1, major1) = segments(state, 3, window=3)
+    assert starts0.tolist() == [0, 3, 6] and major0.tolist() == [0, 1, 2]  # windows [0 1 0] [1 1 1] [2 2 2] [2]
+    assert starts1.tolist() == [0] and major1.tolist() == [2]  # each robot's own changes only
+    assert [(s.tolist(), m.tolist()) for s, m in segments(np.zeros((2, 7), dtype=np.int8), 2, window=3)] == [
+        ([0], [0]), ([0], [0])]  # no change: one segment
+
+
+def test_run_summary_keeps_the_objective_at_window_ends_and_sums_rewards():
+    from viz.run import run_summary
+
+    reward = np.array([0, 1, 0, 0, 1, 1, 0, 1.0])
+    bars, starts = run_summary(np.cumsum(reward), 3, cumulative=True)
+    assert starts.tolist() == [0, 3, 6] and bars.tolist() == [1, 3, 4]  # o at steps 2, 5, 7 (the last)
+    bars, _ = run_summary(reward, 3, cumulative=False)
+    assert bars.tolist() == [1, 2, 1]  # no reward lost between bars

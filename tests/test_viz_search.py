@@ -219,6 +219,21 @@ def test_recorder_on_scripted_events_logs_decisions_scatter_and_replays(tmp_path
         assert rrd[f"search/accepted/{k}/arena/robots"].times["simulations"] == [0]
         assert rrd[f"search/accepted/{k}/fsm"].times["iteration"] == [0]
         assert rrd[f"search/accepted/{k}/fsm"].rows[f"accepted_{k}_step"] == T
+    # a replay's objective and reward also show on the search's timelines, as whole-run bar charts (static):
+    # the objective at the end of each window of 1 % of the run, the reward summed over each window
+    for k in range(4):
+        run = hand_trace(seed=k + 1)  # what fake_simulate returned for replay k
+        window = max(1, T // 100)
+        objective = rrd[f"search/accepted/{k}/summary/objective"].static
+        reward = rrd[f"search/accepted/{k}/summary/reward"].static
+        starts = list(range(0, T, window))
+        assert np.ravel(objective["BarChart:abscissa"][0]["buffer"]).tolist() == starts
+        assert np.ravel(objective["BarChart:values"][0]["buffer"]).tolist() == [
+            run.objective[min(s + window, T) - 1] for s in starts]
+        assert np.ravel(reward["BarChart:values"][0]["buffer"]).tolist() == [
+            run.reward[s:s + window].sum() for s in starts]
+        assert np.ravel(reward["BarChart:values"][0]["buffer"]).sum() == pytest.approx(run.reward.sum())
+        assert not rrd[f"search/accepted/{k}/summary/objective"].rows  # static: on every timeline
     # the scatter: visible candidates on all seeds only (not a race's first stage, a drop, or a flat/invisible one)
     points = rrd["search/estimate_vs_measured/plot/points"]
     assert np.allclose(points.columns["Points2D:positions"][-1], [[1.0, 0.8], [0.5, -0.5], [-0.2, 0.0]])
@@ -283,6 +298,7 @@ def test_recorder_on_scripted_events_logs_decisions_scatter_and_replays(tmp_path
         for part in ("arena/robots", "arena/headings", "fsm"):
             assert rrd[f"search/accepted/{k}/{part}"].rows["simulations"] == 1
         assert any(v.kind == "2D" and v.shows(f"search/accepted/{k}/arena/robots") for v in blueprint.views)
+        assert any(v.kind == "BarChart" and v.shows(f"search/accepted/{k}/summary/reward") for v in blueprint.views)
     scatter = next(v for v in blueprint.views if v.origin == "/search/estimate_vs_measured")
     assert scatter.properties["VisualBounds2D"]["VisualBounds2D:range"] == [
         {"x_range": list(SCATTER_BOUNDS[0]), "y_range": list(SCATTER_BOUNDS[1])}]  # fixed: no rescaling

@@ -75,31 +75,40 @@ def arena_view(prefix: str, mission: str | Mission | Arena | None, states: int) 
                              visual_bounds=bounds, background=rrb.Background(color=OUTSIDE_COLOUR))
 
 
-def _run_plots(prefix: str, name: str | None = None) -> rrb.Container:
-    """Objective, reward, robots per state and the robots' lanes of a run, each over the whole run."""
+def lanes_view(prefix: str, name: str = "state of each robot (majority per 1 % of the run)") -> rrb.StateTimelineView:
+    """The robots' lanes: a lane per robot (entities r01..r20), each named above it by its entity path.
+    The viewer draws a lane 40 points high: 20 lanes need a view about 850 points high."""
     import rerun.blueprint as rrb
 
-    return rrb.Vertical(
-        _series(f"{prefix}/plots/objective", "objective o_t", legend=False),
-        _series(f"{prefix}/plots/reward", "reward r_t (max per pixel)", legend=False),
-        _series(f"{prefix}/plots/state_counts", "robots per state"),
-        rrb.StateTimelineView(origin=f"{prefix}/robot_states", time_view=whole_timeline(),
-                              name="state of robots 0..N-1, top to bottom (majority per 1 % of the run)"),
-        row_shares=[1, 1, 1.3, 2.2], name=name,
-    )
+    return rrb.StateTimelineView(origin=f"{prefix}/robot_states", time_view=whole_timeline(), name=name)
+
+
+def _run_plots(prefix: str) -> list[rrb.View]:
+    """Objective, reward and robots per state of a run, each over the whole run."""
+    return [_series(f"{prefix}/plots/objective", "objective o_t", legend=False),
+            _series(f"{prefix}/plots/reward", "reward r_t (max per pixel)", legend=False),
+            _series(f"{prefix}/plots/state_counts", "robots per state")]
+
+
+def _graph_and_text(prefix: str, fsm: FSM | str | None) -> rrb.Tabs:
+    """The FSM graph, and the run's description in a tab behind it."""
+    import rerun.blueprint as rrb
+
+    return rrb.Tabs(graph_view(f"{prefix}/fsm", "FSM: robots per state", fsm),
+                    rrb.TextDocumentView(origin=f"{prefix}/description", name="run"), active_tab=0, name="FSM")
 
 
 def run_views(prefix: str = "run", name: str | None = None, *, fsm: FSM | str | None = None,
               mission: str | Mission | Arena | None = None) -> rrb.Container:
-    """The views of one run logged by `record_run` under `prefix`: arena | FSM graph + description | plots.
-    `fsm` and `mission`, when given, frame the graph and the arena (light and legend included)."""
+    """The views of one run logged by `record_run` under `prefix`: arena | FSM graph (a tab: the description)
+    over the plots | the 20 robot lanes, the whole height (they need it). `fsm` and `mission`, when given,
+    frame the graph and the arena (light and legend included)."""
     import rerun.blueprint as rrb
 
     states = _fsm(fsm).n_states if fsm is not None else 0
-    graph = graph_view(f"{prefix}/fsm", "FSM: robots per state", fsm)
-    text = rrb.TextDocumentView(origin=f"{prefix}/description", name="run")
-    return rrb.Horizontal(arena_view(prefix, mission, states), rrb.Vertical(graph, text, row_shares=[3, 1]),
-                          _run_plots(prefix), column_shares=[2.2, 1.5, 1.6], name=name)
+    middle = rrb.Vertical(_graph_and_text(prefix, fsm), *_run_plots(prefix), row_shares=[2.6, 1, 1, 1.2])
+    return rrb.Horizontal(arena_view(prefix, mission, states), middle, lanes_view(prefix),
+                          column_shares=[2.0, 1.6, 1.5], name=name)
 
 
 def run_blueprint(prefix: str = "run", timeline: str = "step", *, fsm: FSM | str | None = None,
@@ -122,16 +131,21 @@ def runs_blueprint(prefixes: Sequence[str], timeline: str = "step", *, fsm: FSM 
 
 def replay_views(prefix: str, name: str, fsm: FSM | str | None, mission: str | Mission | Arena | None) -> rrb.Container:
     """A replayed run in a search: arena and graph show its last step on the search's timelines and
-    play it on `replay_step`; the plots and lanes, which need a step timeline, sit in a tab behind them."""
+    play it on `replay_step`; so do the plots tab's objective and reward, as whole-run bar charts on
+    every timeline (in front) and as time series on `replay_step` (a tab behind each); the counts and
+    the lanes, which need a step timeline, play on `replay_step` only."""
     import rerun.blueprint as rrb
 
     states = _fsm(fsm).n_states if fsm is not None else 0
-    plots = _run_plots(prefix, "plots (play on replay_step)")
-    graph = rrb.Vertical(graph_view(f"{prefix}/fsm", "FSM: robots per state", fsm),
-                         rrb.TextDocumentView(origin=f"{prefix}/description", name="run"), row_shares=[3, 1],
-                         name="FSM")
-    return rrb.Horizontal(arena_view(prefix, mission, states), rrb.Tabs(graph, plots, active_tab=0),
-                          column_shares=[1.1, 1.0], name=name)
+    objective, reward, counts = _run_plots(prefix)
+    bars = [rrb.BarChartView(origin=f"{prefix}/summary/objective", name="objective, whole run (at each 1 %)",
+                             plot_legend=rrb.PlotLegend(visible=False)),
+            rrb.BarChartView(origin=f"{prefix}/summary/reward", name="reward per 1 % of the run",
+                             plot_legend=rrb.PlotLegend(visible=False))]
+    plots = rrb.Vertical(rrb.Tabs(bars[0], objective), rrb.Tabs(bars[1], reward), counts, name="plots")
+    tabs = rrb.Tabs(_graph_and_text(prefix, fsm), plots, lanes_view(prefix, "robot lanes (replay_step)"),
+                    active_tab=0)
+    return rrb.Horizontal(arena_view(prefix, mission, states), tabs, column_shares=[1.1, 1.0], name=name)
 
 
 def search_blueprint(accepted: Sequence[tuple[str, str]] = (), root: str = "search", *,

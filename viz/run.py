@@ -5,7 +5,7 @@ one call per robot per step) on two timelines: the control step (sequence) and t
 time (duration, `dt` per step; a step's row holds the poses and objective at the end of it).
 Entity paths (under `prefix`, default `run`):
 
-    {prefix}                      AnnotationContext: class id k = state k, "s<k> <behaviour>", its colour
+    {prefix}                      AnnotationContext: class id k = state k, label "s<k>" (drawn on each robot), colour
     {prefix}/arena                mirror transform (+y up), floor image, walls, light (static)
     {prefix}/arena/legend         Points2D (static): one labelled dot per state, under the arena
     {prefix}/arena/robots         Points2D per step, class id = FSM state
@@ -13,10 +13,12 @@ Entity paths (under `prefix`, default `run`):
     {prefix}/fsm                  GraphNodes: labels per step (states: "s1 exploration: 7" over a dot per
                                   robot; conditions), ids, positions (laid out once, `graph_layout`), colours
                                   and GraphEdges static
-    {prefix}/robot_states         StateChange: one lane per robot (an instance each), its majority state per
-                                  window of 1 % of the run
+    {prefix}/robot_states/r01..   StateChange: one lane per robot (an entity each, named "r01".."r20"), its
+                                  majority state per window of 1 % of the run
     {prefix}/plots/objective      Scalars o_t;   {prefix}/plots/reward: Scalars r_t (both max-aggregated)
     {prefix}/plots/state_counts   Scalars per step: robots in each state (one series per state)
+    {prefix}/summary/{objective,reward}  BarChart (static), only with snapshot timelines (a search's replays):
+                                  the objective at the end of each 1 % of the run, the reward summed over it
     {prefix}/description          TextDocument: FSM, mission, seed, score
 """
 
@@ -106,11 +108,14 @@ def _as_fsm(fsm: FSM | str) -> FSM:
 
 
 def log_state_context(rec: rr.RecordingStream, path: str, fsm: FSM) -> None:
-    """AnnotationContext at `path` (static): class id k is state k, with its label and colour."""
+    """AnnotationContext at `path` (static): class id k is state k, labelled "s<k>", in its colour.
+
+    The label is what the arena draws on each robot, so that two states with the same behaviour (same
+    look but for the colour) differ by their index too; the legend beside it names the behaviour."""
     import rerun as rr
 
-    rec.log(path, rr.AnnotationContext([rr.AnnotationInfo(id=k, label=label, color=state_colour(k))
-                                        for k, label in enumerate(state_labels(fsm))]), static=True)
+    rec.log(path, rr.AnnotationContext([rr.AnnotationInfo(id=k, label=f"s{k}", color=state_colour(k))
+                                        for k in range(fsm.n_states)]), static=True)
 
 
 # Graph labels are text boxes whose size the viewer sets from the text; the layout reserves this much
@@ -247,13 +252,18 @@ def graph_layout(fsm: FSM | str) -> GraphLayout:
     return _layout(emit_fsm(_as_fsm(fsm), with_id=False))
 
 
-def segments(state: npt.NDArray[np.integer], n_states: int, window: int) -> tuple[npt.NDArray[np.int64],
-                                                                                  npt.NDArray[np.int64]]:
+def robot_name(r: int) -> str:
+    """Short name of robot r (0-based), "r01".."r20": its lane's name; AutoMoDe numbers the e-pucks 1..N too."""
+    return f"r{r + 1:02d}"
+
+
+def segments(state: npt.NDArray[np.integer], n_states: int, window: int) -> list[tuple[npt.NDArray[np.int64],
+                                                                                        npt.NDArray[np.int64]]]:
     """Each robot's state per window of `window` steps: the state it spent most of that window in.
 
-    Returns (starts, states): the first step of every window where some robot's majority state changed
-    (and 0), and (len(starts), robots) the majority states there. A robot flipping between two states
-    every step reads as the one it is in more; the per-step states are in the arena and the counts.
+    Returns, per robot, (starts, states): the first step of every window where its majority state
+    changed (and 0), and the majority state from there on. A robot flipping between two states every
+    step reads as the one it is in more; the per-step states are in the arena and the counts.
     """
     R, T = state.shape
     n = -(-T // window)
@@ -261,9 +271,12 @@ def segments(state: npt.NDArray[np.integer], n_states: int, window: int) -> tupl
     padded[:, :T] = state
     windows = padded.reshape(R, n, window)
     votes = np.stack([(windows == k).sum(axis=2) for k in range(n_states)], axis=2)  # (R, n, states)
-    major = votes.argmax(axis=2).T  # (n, R); ties go to the lower state
-    keep = np.r_[True, (major[1:] != major[:-1]).any(axis=1)]
-    return np.flatnonzero(keep) * window, major[keep]
+    major = votes.argmax(axis=2)  # (R, n); ties go to the lower state
+    out = []
+    for lane in major:
+        keep = np.flatnonzero(np.r_[True, lane[1:] != lane[:-1]])
+        out.append((keep * window, lane[keep]))
+    return out
 
 
 def _counts(state: npt.NDArray[np.integer], n_states: int) -> npt.NDArray[np.int64]:
@@ -345,8 +358,9 @@ def record_run(
         xy = poses[:, :, :2].reshape(-1, 2)
         heading = poses[:, :, 2].reshape(-1)
         vectors = np.stack([np.cos(heading), np.sin(heading)], axis=1) * HEADING_LENGTH
+        # labels from the context: "s<k>" on each robot
         rec.log(f"{prefix}/arena/robots", rr.Points2D.from_fields(radii=[ROBOT_RADIUS], draw_order=30.0,
-                                                                        show_labels=False), static=True)
+                                                                        show_labels=True), static=True)
         send(f"{prefix}/arena/robots", R, lambda k: rr.Points2D.columns(positions=xy[k], class_ids=class_ids[k]))
         rec.log(f"{prefix}/arena/headings", rr.Arrows2D.from_fields(radii=[0.006], draw_order=31.0,
                                                                           show_labels=False), static=True)
@@ -371,15 +385,16 @@ def record_run(
     if layout.edges:
         rec.log(f"{prefix}/fsm", rr.GraphEdges(layout.edges, graph_type="directed"), static=True)
 
-    # Robot states as lanes, one per robot (one entity, an instance each): its majority state per
-    # window of 1 % of the run, logged where some robot's changes.
+    # Robot states as lanes, one entity per robot (the viewer names a lane by its entity path only, so
+    # "…/robot_states/r01" is how a lane gets a name): its majority state per window of 1 % of the run,
+    # logged where it changes. Segments show just "s<k>" (they are narrow; the colours name the behaviour).
     window = max(1, T // LANE_WINDOWS)
-    starts, major = segments(state, S, window)
-    # segments are narrow: they show just "s<k>" (the colours and the other views name the behaviour)
-    rec.log(f"{prefix}/robot_states", rr.StateConfiguration(values=labels, labels=[f"s{k}" for k in range(S)],
-                                                            colors=colours), static=True)
-    rec.send_columns(f"{prefix}/robot_states", timelines.columns(starts, dt), rr.StateChange.columns(
-        state=np.array(labels, dtype=object)[major.reshape(-1)]).partition([R] * len(starts)))
+    values = np.array(labels, dtype=object)
+    for r, (starts, major) in enumerate(segments(state, S, window)):
+        lane = f"{prefix}/robot_states/{robot_name(r)}"
+        rec.log(lane, rr.StateConfiguration(values=labels, labels=[f"s{k}" for k in range(S)], colors=colours),
+                static=True)
+        rec.send_columns(lane, timelines.columns(starts, dt), rr.StateChange.columns(state=values[major]))
 
     rec.log(f"{prefix}/plots/state_counts", rr.SeriesLines(names=labels, colors=colours), static=True)
     rec.send_columns(f"{prefix}/plots/state_counts", index,
@@ -392,6 +407,21 @@ def record_run(
                 static=True)
         rec.send_columns(f"{prefix}/plots/{name}", index,
                          rr.Scalars.columns(scalars=np.asarray(values, dtype=np.float64)))
+        if last:  # a time series has nothing to draw on the snapshot timelines: the whole run as bars, static
+            bars, starts = run_summary(np.asarray(values, dtype=np.float64), window, cumulative=name == "objective")
+            rec.log(f"{prefix}/summary/{name}", rr.BarChart(bars, color=colour, abscissa=starts.astype(np.float64),
+                                                            widths=[float(window)] * len(bars)), static=True)
+
+
+def run_summary(values: npt.NDArray[np.float64], window: int, *, cumulative: bool) -> tuple[npt.NDArray[np.float64],
+                                                                                          npt.NDArray[np.int64]]:
+    """A per-step series cut into windows of `window` steps: (bar heights, first step of each window).
+    A cumulative series (the objective) keeps its value at each window's last step; a per-step one (the
+    reward) is summed over the window, so no step's reward is lost."""
+    starts = np.arange(0, len(values), window, dtype=np.int64)
+    if cumulative:
+        return values[np.minimum(starts + window, len(values)) - 1], starts
+    return np.add.reduceat(values, starts), starts
 
 
 def record_simulations(
