@@ -54,6 +54,11 @@ RANKER_OPTIONS: dict[str, dict[str, Any]] = {  # arm name -> SearchConfig option
     "all": {"estimator": "all"},
     "strict": {"accept_alpha": 0.05},  # the default, counting only race winners a paired t-test backs
 }
+# The loop of the first full run (before 2026-12-15, 14:00 UTC): visible candidates ranked by expected
+# gain, any accepted improvement reset --patience, restarts from one perturbation. Its arms are kept as
+# "<arm>-v1" (their run directories and results).
+V1_LOOP = {"rank_by": "ei", "progress": "accepted", "restart_designs": 1}
+RANKER_OPTIONS |= {f"{arm}-v1": {**V1_LOOP, **options} for arm, options in RANKER_OPTIONS.items()}
 
 
 @dataclass(frozen=True)
@@ -78,10 +83,12 @@ class Scale:
 
 SCALES = {
     "full": Scale(2500, 20, 10, 30, (
-        Scenario("foraging-random", "foraging", 2000, 5, ("default", "random", "irace")),
-        Scenario("foraging-elite", "foraging", 1000, 5, ("default", "dwis", "random", "all", "strict"), ELITE_947),
-        Scenario("aggregation-random", "aggregation", 1000, 3, ("default", "random", "irace")),
-        Scenario("shelter-random", "shelter", 1000, 3, ("default", "random", "irace")),
+        Scenario("foraging-random", "foraging", 2000, 5, ("default", "random", "irace", "default-v1", "random-v1")),
+        Scenario("foraging-elite", "foraging", 1000, 5, ("default", "random", "dwis", "all", "default-v1",
+                                                         "random-v1", "dwis-v1", "all-v1", "strict-v1"), ELITE_947),
+        Scenario("aggregation-random", "aggregation", 1000, 3, ("default", "random", "irace", "default-v1",
+                                                                "random-v1")),
+        Scenario("shelter-random", "shelter", 1000, 3, ("default", "random", "irace", "default-v1", "random-v1")),
     )),
     "small": Scale(400, 20, 4, 10, (
         Scenario("foraging-random", "foraging", 120, 2, ("default", "random")),
@@ -197,13 +204,13 @@ def report(scale_name: str, scale: Scale, runs_dir: Path, pool: ProcessPoolExecu
         points = checkpoints(sc.budget)
         lines.append(f"\n## {sc.name} ({sc.mission}, budget {sc.budget}, start: "
                      f"{'elite 947' if sc.initial else 'random'})")
-        lines.append(f"{'arm':8s} {'done':>5s}  checkpoints (runs): " + " ".join(str(p) for p in points))
+        lines.append(f"{'arm':10s} {'done':>5s}  checkpoints (runs): " + " ".join(str(p) for p in points))
         figure[sc.name] = {}
         for arm in sc.arms:
             outs = [runs_dir / sc.name / arm / f"seed-{s}" for s in range(sc.seeds)]
             done = [o for o in outs if finished(arm, o)]
             if not done:
-                lines.append(f"{arm:8s} {0:>2d}/{sc.seeds:<2d} (not run yet)")
+                lines.append(f"{arm:10s} {0:>2d}/{sc.seeds:<2d} (not run yet)")
                 continue
             curves = np.array([[np.nan if v is None else v for v in curve(trajectory_of(arm, o), points, sc.mission,
                                                                           tests, pool)] for o in done])
@@ -212,7 +219,7 @@ def report(scale_name: str, scale: Scale, runs_dir: Path, pool: ProcessPoolExecu
             digits = 3 if np.nanmax(np.abs(curves)) < 10 else 1  # aggregation scores are fractions
             cells = " ".join(f"{m:.{digits}f} [{a:.{digits}f}, {b:.{digits}f}]" for m, a, b in zip(med, lo, hi,
                                                                                           strict=True))
-            lines.append(f"{arm:8s} {len(done):>2d}/{sc.seeds:<2d} {cells}")
+            lines.append(f"{arm:10s} {len(done):>2d}/{sc.seeds:<2d} {cells}")
             figure[sc.name][arm] = (points, curves)
     lines += targets(figure)
     if wall:

@@ -51,7 +51,8 @@ from sim.trace import Trace, TraceSet
 
 LOG_VERSION = 2
 RANKERS = ("random", "all", "oracle")  # besides every estimator name
-RANK_BY = ("ei", "p-improve", "lcb", "estimate")
+RANK_BY = ("estimate", "ei", "p-improve", "lcb")
+PROGRESS = ("fresh", "accepted")
 IDLE_LIMIT = 25  # iterations in a row with nothing to race (all duplicates or no-ops) before stopping
 TEST_MASTER = 2_147_483_647  # test seeds: derive_seeds(TEST_MASTER, n), the same for every search
 
@@ -67,7 +68,7 @@ class SearchConfig:
     runs: int = 10  # seeds an FSM must be measured on to be accepted (the same for every FSM)
     estimator: str = "dwis"  # an estimator name, or a ranker in RANKERS
     estimator_options: dict[str, Any] = field(default_factory=dict)
-    rank_by: str = "ei"  # see RANK_BY: expected gain, probability of improvement, lower bound, point delta
+    rank_by: str = "estimate"  # see RANK_BY; the point delta ranks best (benchmarks/ranker_in_search.py)
     invisible_slots: int = 3  # of the top-k, kept for candidates the estimator cannot see (at most top_k - 1)
     invisible_ranker: str = "random"  # or an estimator that sees behaviour changes, e.g. "model"
     race_first: int = 2  # seeds of a race's first stage (0: no racing, every candidate on all --runs)
@@ -75,14 +76,17 @@ class SearchConfig:
     accept_alpha: float = 1.0  # level of the paired test a race winner must pass to count (1: any higher mean)
     population: int = 32  # random designs raced for the start when there is no --initial
     sideways: int = 3  # most consecutive sideways moves (a candidate equal to the current)
-    restart_designs: int = 1  # perturbations of the best raced for a restart point
+    restart_designs: int = 4  # perturbations of the best raced for a restart point (one is usually far worse)
     rebaseline: bool = True  # measure each new current on fresh seeds: its selecting seeds flatter it
     seed: int = 0
     steps: int = 2500
     robots: int = 20
     mix: str | dict[str, float] = "all"
     max_states: int = 4
-    patience: int = 8  # iterations without improvement before restarting / stopping (0: never)
+    patience: int = 8  # iterations without progress before restarting / stopping (0: never)
+    #: what counts as progress for --patience: "fresh" (a new current whose fresh-seed mean beats every
+    #: earlier current of this climb) or "accepted" (any accepted improvement, which noise also gives)
+    progress: str = "fresh"
     restart: bool = True  # after `patience` failures, restart from a perturbed best instead of stopping
     initial: str | None = None  # AutoMoDe string; None: the winner of a race among random designs
     test_runs: int = 30  # fresh seeds for the final score of the start and the best FSM (0: none)
@@ -102,6 +106,8 @@ class SearchConfig:
         if self.budget < self.runs:
             raise PfsmError(f"--budget {self.budget} is smaller than --runs {self.runs}: "
                             "not even the initial FSM can be measured")
+        if self.progress not in PROGRESS:
+            raise PfsmError(f"--progress must be one of {', '.join(PROGRESS)}, got {self.progress!r}")
         if self.rank_by not in RANK_BY:
             raise PfsmError(f"--rank-by must be one of {', '.join(RANK_BY)}, got {self.rank_by!r}")
         if isinstance(self.mix, str) and self.mix not in MIXES:
@@ -585,6 +591,7 @@ class _Search:
         c = self.c
         traces = self.m.traces(emit_fsm(current, with_id=False), self.seeds)
         stale = sideways = idle = 0
+        climb_best = float(scores.mean())  # the best fresh-seed mean of this climb (since the start or a restart)
         while True:
             self._check_time()
             if self.m.budget_used + c.runs > c.budget:
@@ -640,7 +647,13 @@ class _Search:
                 sideways = 0 if improved else sideways + 1
                 if scores.mean() > self.best[1].mean():
                     self.best = (current, scores)
-            stale = 0 if improved else stale + 1
+            # On a plateau, race winners beat the current by luck and are accepted; their fresh-seed means
+            # (the rebaseline) do not rise. Counting those as progress kept the search on a plateau for
+            # most of its budget (benchmarks/search_efficiency.py, full scale), so "fresh" counts a climb
+            # that the fresh seeds confirm.
+            progress = improved and (c.progress == "accepted" or scores.mean() > climb_best)
+            climb_best = max(climb_best, float(scores.mean())) if improved else climb_best
+            stale = 0 if progress else stale + 1
             if c.patience and stale >= c.patience:
                 if not c.restart:
                     self.reason = f"no improvement in {c.patience} iterations"
@@ -652,6 +665,7 @@ class _Search:
                 current, scores = self._restart()
                 traces = self.m.traces(emit_fsm(current, with_id=False), self.seeds)
                 stale = sideways = 0
+                climb_best = float(scores.mean())
 
     def _restart(self) -> tuple[FSM, np.ndarray]:
         """Race `--restart-designs` perturbations of the best FSM (3 random mutations each); go on from the winner.

@@ -334,3 +334,50 @@ def test_a_strict_acceptance_counts_only_significant_race_winners(tmp_path):
     assert all("not significant at 1e-12" in e["reason"] for e in refused)
     assert strict.accepted <= lenient.accepted
     assert lenient.accepted > 0 and refused  # the test bites: some higher means were refused
+
+
+def _patience_replay(log: list[dict], patience: int, rule: str) -> tuple[int, int]:
+    """Replay `--patience` from a search log: (restarts the rule calls for, restarts the log holds).
+
+    "fresh": an improvement is progress only if the new current's fresh-seed mean (its `baseline`)
+    beats every earlier current of the climb; "accepted": every accepted improvement is progress.
+    """
+    climb, stale, pending, restarted, called, held = None, 0, None, False, 0, 0
+    for e in log:
+        kind = e["event"]
+        if kind == "measure" and e["role"] == "initial":
+            climb = e["mean"]
+        elif kind == "baseline":
+            if pending is not None:  # the new current after an improvement, on fresh seeds
+                progress = rule == "accepted" or e["mean"] > climb
+                climb, stale, pending = max(climb, e["mean"]), 0 if progress else stale + 1, None
+            elif climb is None or restarted:  # the start's or a restart point's fresh measurement
+                climb, restarted = e["mean"], False
+        elif kind == "decision":
+            assert pending is None
+            if e["improved"]:
+                pending = e
+            else:
+                stale += 1
+        elif kind == "restart":
+            assert pending is None and stale == patience, (stale, patience)
+            held += 1
+            climb, stale, restarted = e["mean"], 0, True
+        if pending is None and stale == patience and kind in ("decision", "baseline"):
+            called += 1
+    return called, held
+
+
+@pytest.mark.parametrize("rule", ["fresh", "accepted"])
+def test_patience_counts_only_the_progress_its_rule_names(tmp_path, rule):
+    """Restarts come exactly after --patience iterations without progress, as --progress defines it."""
+    config = SearchConfig(**{**SMALL, "budget": 200, "patience": 2, "restart_designs": 2, "progress": rule})
+    result = search(config, tmp_path)
+    called, held = _patience_replay(events(tmp_path), 2, rule)
+    assert held >= 1
+    assert held == called or (held == called - 1 and result.reason == "budget")
+
+
+def test_progress_rule_is_checked():
+    with pytest.raises(PfsmError, match="--progress must be one of fresh, accepted"):
+        SearchConfig(progress="lucky")

@@ -76,7 +76,7 @@ def search_command(
                                       "for all).")] = _D["runs"],
     estimator: Annotated[str, typer.Option(help="Estimator name, or random / all / oracle.")] = _D["estimator"],
     rank_by: Annotated[str, typer.Option("--rank-by", help="Visible candidates by predicted gain over the current: "
-                                         "ei (expected gain), p-improve, lcb (lower bound), estimate.")]
+                                         "estimate (point delta), ei (expected gain), p-improve, lcb (lower bound).")]
     = _D["rank_by"],
     invisible_slots: Annotated[int, typer.Option("--invisible-slots", help="Top-k slots kept for candidates the "
                                                  "estimator cannot see (behaviour changes, new states).")]
@@ -110,8 +110,11 @@ def search_command(
     mix: Annotated[str, typer.Option(help="Mutation operator mix: all, kuckling, thesis-params, thesis-removal.")]
     = _D["mix"],
     max_states: Annotated[int, typer.Option("--max-states", help="Most states a design may have.")] = _D["max_states"],
-    patience: Annotated[int, typer.Option(help="Stop (or restart) after this many iterations without improvement; "
+    patience: Annotated[int, typer.Option(help="Stop (or restart) after this many iterations without progress; "
                                                "0: never.")] = _D["patience"],
+    progress: Annotated[str, typer.Option(help="What --patience counts as progress: fresh (a new current whose "
+                                               "fresh-seed mean beats every earlier one of its climb) or accepted "
+                                               "(any accepted improvement).")] = _D["progress"],
     restart: Annotated[bool, typer.Option(help="Restart from a perturbed best instead of stopping.")] = _D["restart"],
     initial: Annotated[str | None, typer.Option(help="Initial FSM (AutoMoDe string); default: the winner of a "
                                                 "race among --population random designs.")] = None,

@@ -1,0 +1,138 @@
+"""Does the ranker predict what the search then measures? Read off the search logs of search_efficiency.py.
+
+No simulation: every number comes from the event logs of finished searches (`--runs-dir`, default
+benchmarks/runs/search_efficiency/full). Two questions:
+
+1. **Prediction.** For every candidate raced from the estimator's *visible* slots, its predicted gain
+   over the current (`expected_gain`, `p_improve`, `delta`, as ranked) against its measured gain on
+   the race's first stage (the mean paired difference to the current on the first seeds; every raced
+   candidate has it, so there is no survival bias). Spearman's rho with a 95% bootstrap interval.
+2. **Where real improvements come from.** For every accepted improvement, the gain on the seeds that
+   selected it against the gain on the fresh seeds of the next epoch (the `baseline`), by mutation
+   operator and slot. Fresh gains are unbiased; a selected gain without a fresh one is the winner's curse.
+
+    .venv/bin/python benchmarks/ranker_in_search.py            # writes benchmarks/results/ranker_in_search.txt
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+from scipy.stats import spearmanr
+
+HERE = Path(__file__).parent
+PREDICTIONS = ("expected_gain", "p_improve", "delta")
+
+
+def read_search(path: Path) -> tuple[list[dict], list[dict]]:
+    """(visible candidates with prediction and first-stage gain, accepted improvements with both gains)."""
+    raced: list[dict] = []
+    accepted: list[dict] = []
+    current: list[float] | None = None
+    last: dict[str, list[float]] = {}
+    chosen: dict[str, tuple[str, dict]] = {}
+    first_stage: int | None = None
+    pending: dict | None = None
+    for line in path.read_text().splitlines():
+        e = json.loads(line)
+        kind = e["event"]
+        if kind == "measure":
+            last[e["fsm"]] = e["scores"]
+            if e["role"] in ("initial", "baseline"):
+                current = e["scores"]
+            if e["role"] == "candidate" and e["fsm"] in chosen and e["runs"] == first_stage:
+                slot, cand = chosen.pop(e["fsm"])
+                if slot == "visible" and current is not None:
+                    gain = float(np.mean(np.subtract(e["scores"], current[: e["runs"]])))
+                    raced.append({**{k: cand.get(k) for k in PREDICTIONS}, "gain": gain})
+        elif kind == "neighbourhood":
+            chosen = {e["candidates"][i]["fsm"]: (slot, e["candidates"][i]) for i, slot in
+                      zip(e["chosen"], e["slots"], strict=True)}
+            first_stage = None
+        elif kind == "decision":
+            if e["accepted"]:
+                current = last[e["fsm"]]
+            if e["improved"]:
+                pending = e
+        elif kind == "baseline" and pending is not None:
+            accepted.append({"operator": pending["label"].split(":")[0], "slot": pending["slot"],
+                             "selected": pending["mean"] - pending["current_mean"],
+                             "fresh": e["mean"] - pending["current_mean"]})
+            pending = None
+        elif kind in ("population", "restart"):
+            current = last[e["fsm"]]
+        if kind == "measure" and e["role"] == "candidate" and first_stage is None:
+            first_stage = e["runs"]
+    return raced, accepted
+
+
+def spearman_ci(x: np.ndarray, y: np.ndarray, rng: np.random.Generator, n_boot: int = 2000) -> tuple[float, float,
+                                                                                                       float]:
+    rho = float(spearmanr(x, y)[0])
+    idx = rng.integers(0, len(x), size=(n_boot, len(x)))
+    boots = [spearmanr(x[i], y[i])[0] for i in idx]
+    lo, hi = np.nanpercentile(boots, [2.5, 97.5])
+    return rho, float(lo), float(hi)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--runs-dir", type=Path, default=HERE / "runs" / "search_efficiency" / "full")
+    parser.add_argument("--out", type=Path, default=HERE / "results" / "ranker_in_search.txt")
+    args = parser.parse_args()
+    rng = np.random.default_rng(0)
+    shown = args.runs_dir.relative_to(HERE.parent) if args.runs_dir.is_relative_to(HERE.parent) else args.runs_dir
+    lines = [f"# ranker_in_search.py over {shown}: finished searches that rank with an estimator; no simulation",
+             "# 1. visible candidates: predicted gain vs measured first-stage paired gain "
+             "(Spearman rho [95% bootstrap])"]
+    operators: dict[tuple[str, str], list[dict]] = defaultdict(list)
+    for scenario in sorted(p for p in args.runs_dir.iterdir() if p.is_dir()):
+        for arm in sorted(p for p in scenario.iterdir() if p.is_dir()):
+            logs = [p / "events.jsonl" for p in sorted(arm.glob("seed-*"))
+                    if (p / "events.jsonl").exists() and '"event": "end"' in (p / "events.jsonl").read_text()]
+            if not logs:
+                continue
+            raced, accepted = [], []
+            for log in logs:
+                r, a = read_search(log)
+                raced += r
+                accepted += a
+            for a in accepted:
+                operators[(scenario.name, a["operator"])].append({**a, "arm": arm.name})
+            rows = [r for r in raced if r["expected_gain"] is not None]
+            if len(rows) < 20:
+                continue
+            gain = np.array([r["gain"] for r in rows])
+            cells = []
+            for key in PREDICTIONS:
+                rho, lo, hi = spearman_ci(np.array([r[key] for r in rows], dtype=float), gain, rng)
+                cells.append(f"{key} {rho:+.2f} [{lo:+.2f}, {hi:+.2f}]")
+            lines.append(f"{scenario.name:20s} {arm.name:11s} n={len(rows):4d} ({len(logs)} searches): "
+                         + "; ".join(cells))
+    lines.append("\n# 2. accepted improvements, every arm: mean gain over the current on the selecting seeds "
+                 "and on the next epoch's fresh seeds, by operator")
+    for (scenario, op), rows in sorted(operators.items()):
+        sel = np.mean([r["selected"] for r in rows])
+        fresh = np.array([r["fresh"] for r in rows])
+        lines.append(f"{scenario:20s} {op:24s} n={len(rows):3d} selected {sel:+9.3f}  fresh {fresh.mean():+9.3f}  "
+                     f"fresh > 0: {np.mean(fresh > 0):.0%}")
+    by_slot: dict[tuple[str, str], list[float]] = defaultdict(list)
+    for (scenario, _), rows in operators.items():
+        for r in rows:
+            by_slot[(scenario, r["slot"])].append(r["fresh"])
+    lines.append("\n# by slot (visible: ranked by the estimator; invisible/flat: the invisible share; random, "
+                 "all: baseline rankers)")
+    for (scenario, slot), fresh in sorted(by_slot.items()):
+        lines.append(f"{scenario:20s} {slot:10s} n={len(fresh):3d} mean fresh gain {np.mean(fresh):+9.3f}")
+    text = "\n".join(lines) + "\n"
+    print(text)
+    args.out.write_text(text)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
