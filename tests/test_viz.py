@@ -108,7 +108,7 @@ def test_run_recording_reads_back_with_entities_rows_and_state_ids(tmp_path):
         lane = rrd[f"run/robot_states/r{r + 1:02d}"]
         assert lane.times["step"] == starts.tolist() and lane.times["step"][0] == 0
         assert [row[0] for row in lane.columns["StateChange:state"]] == [labels[k] for k in major]
-        assert all(a != b for a, b in zip(major, major[1:]))  # segments: a row only where the state changes
+        assert (major[1:] != major[:-1]).all()  # segments: a row only where the state changes
     assert f"/run/robot_states/r{R + 1:02d}" not in rrd.entities
 
     arena = rrd["run/arena"]
@@ -207,6 +207,24 @@ def shown_entities(rrd) -> list[str]:
             and any(not c.startswith("AnnotationContext:") for c in [*e.static, *e.columns])]
 
 
+def crossing_edges(positions: dict, boxes: dict, edges: list[tuple[str, str]]) -> list[tuple[str, str, str]]:
+    """(source, target, node) for every edge, a straight line between node centres, that passes through
+    the inside of the (x0, y0, x1, y1) box of a node other than its two ends."""
+    def hits(a, b, box) -> bool:  # Liang-Barsky clipping of segment a-b to the box
+        lo, hi = 0.0, 1.0
+        for p, q in ((a[0] - b[0], a[0] - box[0]), (b[0] - a[0], box[2] - a[0]),
+                     (a[1] - b[1], a[1] - box[1]), (b[1] - a[1], box[3] - a[1])):
+            if p == 0 and q < 0:
+                return False
+            if p < 0:
+                lo = max(lo, q / p)
+            elif p > 0:
+                hi = min(hi, q / p)
+        return lo < hi
+
+    return [(u, v, n) for u, v in edges for n in boxes if n not in (u, v) and hits(positions[u], positions[v], boxes[n])]
+
+
 def label_boxes(rrd, prefix: str) -> list[tuple[float, float, float, float]]:
     """The FSM graph's label boxes as the viewer gets them: the logged positions, and for each node the
     room a label needs (`label_size`) at its largest over the run."""
@@ -248,6 +266,13 @@ def test_a_run_of_fsm_455_opens_on_plots_that_do_not_lie_and_a_legible_graph(tmp
     (gx0, gx1), (gy0, gy1) = next(v for v in blueprint.views if v.kind == "Graph").properties[
         "VisualBounds2D"]["VisualBounds2D:range"][0].values()
     assert all(gx0 <= b[0] and b[2] <= gx1 and gy0 <= b[1] and b[3] <= gy1 for b in boxes)  # none clipped
+    # no edge (state -> condition -> target) passes behind a label that is not one of its ends
+    graph = rrd["run/fsm"]
+    ids = graph.static["GraphNodes:node_ids"]
+    edges = [(e["first"], e["second"]) for e in graph.static["GraphEdges:edges"]]
+    assert len(edges) == 2 * 11
+    positions = dict(zip(ids, graph.static["GraphNodes:positions"], strict=True))
+    assert crossing_edges(positions, dict(zip(ids, boxes, strict=True)), edges) == []
     labels = rrd["run/fsm"].columns["GraphNodes:labels"][0]
     assert labels[1].startswith("s1 exploration: ") and labels[4].startswith("s4 exploration: ")
 
@@ -286,3 +311,18 @@ def test_run_summary_keeps_the_objective_at_window_ends_and_sums_rewards():
     assert starts.tolist() == [0, 3, 6] and bars.tolist() == [1, 3, 4]  # o at steps 2, 5, 7 (the last)
     bars, _ = run_summary(reward, 3, cumulative=False)
     assert bars.tolist() == [1, 2, 1]  # no reward lost between bars
+
+
+def test_graph_layout_of_random_fsms_keeps_edges_off_other_labels():
+    """Random designs of up to 6 states, 1..4 transitions each: no two labels overlap, and no edge passes
+    behind a label that is not one of its ends."""
+    from optimizer.mutations import random_design
+
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        fsm = random_design(rng, 6)
+        layout = graph_layout(fsm)
+        boxes = dict(zip(layout.ids, layout.boxes(), strict=True))
+        assert not overlapping(list(boxes.values()))
+        positions = dict(zip(layout.ids, layout.positions, strict=True))
+        assert crossing_edges(positions, boxes, layout.edges) == [], fsm

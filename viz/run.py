@@ -123,6 +123,7 @@ def log_state_context(rec: rr.RecordingStream, path: str, fsm: FSM) -> None:
 CHAR_WIDTH, LINE_HEIGHT, BOX_MARGIN = 7.2, 24.0, 16.0
 MAX_DOTS = 20  # a state's label ends in a dot per robot (per robots/20 beyond 20): it grows with the count
 _GAP = 10.0  # least free space between two boxes
+ROOM_PER_TRANSITION = 90.0  # the states' circle widens by this per transition per state beyond one
 
 
 def label_size(text: str) -> tuple[float, float]:
@@ -162,38 +163,73 @@ def _overlap(a: tuple[float, ...], b: tuple[float, ...], gap: float = 0.0) -> bo
     return abs(a[0] - b[0]) < (a[2] + b[2]) / 2 + gap and abs(a[1] - b[1]) < (a[3] + b[3]) / 2 + gap
 
 
-def _crosses(box: tuple[float, float, float, float], a: tuple[float, float], b: tuple[float, float]) -> bool:
-    """Whether segment a-b passes through box (x, y, w, h), grown by _GAP (Liang-Barsky clipping)."""
-    x, y, w, h = box
-    lo, hi = 0.0, 1.0
-    for p, q in ((-(b[0] - a[0]), a[0] - (x - w / 2 - _GAP)), (b[0] - a[0], (x + w / 2 + _GAP) - a[0]),
-                 (-(b[1] - a[1]), a[1] - (y - h / 2 - _GAP)), (b[1] - a[1], (y + h / 2 + _GAP) - a[1])):
-        if p == 0:
-            if q < 0:
-                return False
-        elif p < 0:
-            lo = max(lo, q / p)
-        else:
-            hi = min(hi, q / p)
-    return lo <= hi
+def segment_hits(p0: npt.ArrayLike, p1: npt.ArrayLike, boxes: npt.ArrayLike) -> npt.NDArray[np.bool_]:
+    """(segments, boxes): whether segment p0[i]-p1[i] passes through the inside of box j = (x0, y0, x1, y1)
+    (Liang-Barsky clipping; touching is not crossing)."""
+    p0, p1, b = np.asarray(p0, float).reshape(-1, 2), np.asarray(p1, float).reshape(-1, 2), np.asarray(boxes, float)
+    d = (p1 - p0)[:, None, :]
+    lo, hi = np.zeros((len(p0), len(b))), np.ones((len(p0), len(b)))
+    out = np.zeros_like(lo, dtype=bool)
+    for axis in (0, 1):
+        for p, q in ((-d[..., axis], p0[:, None, axis] - b[None, :, axis]),
+                     (d[..., axis], b[None, :, axis + 2] - p0[:, None, axis])):
+            p = np.broadcast_to(p, lo.shape)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                t = q / p
+            out |= (p == 0) & (q < 0)
+            lo = np.where(p < 0, np.maximum(lo, t), lo)
+            hi = np.where(p > 0, np.minimum(hi, t), hi)
+    return (lo < hi) & ~out
 
 
-def _free_spot(x: float, y: float, w: float, h: float, angle: float, placed: list[tuple[float, float, float, float]],
-               lines: list[tuple[tuple[float, float], tuple[float, float]]]) -> tuple[float, float]:
-    """The point nearest (x, y) where a w x h box comes near none of `placed` and, within 150 of
-    (x, y), crosses none of `lines` (the other transitions, as straight lines): rings of growing
-    radius, each tried from `angle` outwards on both sides."""
-    for ring in range(1000):
+def _grown(c: tuple[float, float, float, float], gap: float = _GAP / 2) -> tuple[float, float, float, float]:
+    """(x0, y0, x1, y1) of box (x, y, w, h) grown by `gap` on every side (the viewer's boxes are a little
+    smaller than `label_size`, the margin keeps edges clear of them all the same)."""
+    x, y, w, h = c
+    return x - w / 2 - gap, y - h / 2 - gap, x + w / 2 + gap, y + h / 2 + gap
+
+
+def _place(want: tuple[float, float], angle: float, size: tuple[float, float], ends: tuple[int, int],
+           boxes: dict[int, tuple[float, float, float, float]], segments: list[tuple[int, int, tuple, tuple]],
+           max_radius: float = 640.0) -> tuple[float, float]:
+    """Where a condition's label goes: the point nearest `want` (rings of growing radius, each tried from
+    `angle` outwards on both sides) where its box overlaps no placed box and the fewest edges cross a box
+    that is not theirs: its own two edges (source -> it -> target, `ends`) through other boxes, and the
+    other `segments` (node, node, from, to) through its box. The first spot with no crossing wins; where
+    none is within `max_radius`, the one with the fewest."""
+    w, h = size
+    # the edge from the source may not cross the target's box, nor the edge to the target the source's
+    not_src, not_dst = (np.array([_grown(b) for k, b in boxes.items() if k != end]).reshape(-1, 4) for end in ends)
+    src, dst = boxes[ends[0]][:2], boxes[ends[1]][:2]
+    seg0 = np.array([a for _, _, a, _ in segments]).reshape(-1, 2)
+    seg1 = np.array([b for _, _, _, b in segments]).reshape(-1, 2)
+    best: tuple[int, float, float] | None = None
+    for ring in range(int(max_radius / 6) + 1):
         r = 6.0 * ring
         n = max(1, int(2 * math.pi * r / 10.0))
-        for k in range(n):
-            a = angle + 2 * math.pi / n * ((k + 1) // 2) * (1 if k % 2 else -1)
-            c = (x + r * math.cos(a), y + r * math.sin(a), w, h)
-            if any(_overlap(c, p, _GAP) for p in placed):
-                continue
-            if r > 150 or not any(_crosses(c, *line) for line in lines):
-                return c[0], c[1]
-    raise RuntimeError("no free spot for a graph label")  # not reached for the sizes of an FSM
+        k = np.arange(n)
+        a = angle + 2 * math.pi / n * ((k + 1) // 2) * np.where(k % 2, 1, -1)
+        xy = np.stack([want[0] + r * np.cos(a), want[1] + r * np.sin(a)], axis=1)
+        free = np.ones(n, dtype=bool)
+        for x, y, bw, bh in boxes.values():  # no overlap with any placed box
+            free &= ~((np.abs(xy[:, 0] - x) < (w + bw) / 2 + _GAP) & (np.abs(xy[:, 1] - y) < (h + bh) / 2 + _GAP))
+        if not free.any():
+            continue
+        xy = xy[free]
+        cost = (segment_hits(np.repeat([src], len(xy), 0), xy, not_src).sum(axis=1)
+                + segment_hits(xy, np.repeat([dst], len(xy), 0), not_dst).sum(axis=1))
+        if len(seg0):
+            g = _GAP / 2
+            mine = np.stack([xy[:, 0] - w / 2 - g, xy[:, 1] - h / 2 - g, xy[:, 0] + w / 2 + g, xy[:, 1] + h / 2 + g], 1)
+            cost += segment_hits(seg0, seg1, mine).sum(axis=0)
+        i = int(np.argmin(cost))  # the first of the ring's best: nearest `angle`
+        if cost[i] == 0:
+            return float(xy[i, 0]), float(xy[i, 1])
+        if best is None or cost[i] < best[0]:
+            best = (int(cost[i]), float(xy[i, 0]), float(xy[i, 1]))
+    if best is None:
+        raise RuntimeError("no free spot for a graph label")  # not reached for the sizes of an FSM
+    return best[1], best[2]
 
 
 @functools.lru_cache(maxsize=64)
@@ -212,28 +248,47 @@ def _layout(fsm_text: str) -> GraphLayout:
         if not any(_overlap(placed[a], placed[b], 3 * _GAP) for a in range(S) for b in range(a + 1, S)):
             break
         radius = radius * 1.05 + 10.0
-    positions = list(centres)
-    pairs = {(i, tr.target) for i, state in enumerate(fsm.states) for tr in state.transitions}
-    edges = []
-    for i, state in enumerate(fsm.states):
-        for j, tr in enumerate(state.transitions):
-            node = f"s{i}:t{j}"
-            text = transition_label(fsm, i, j)
-            w, h = label_size(text)
-            (ax, ay), (bx, by) = centres[i], centres[tr.target]
-            dx, dy = bx - ax, by - ay
-            norm = math.hypot(dx, dy) or 1.0
-            left = math.atan2(-dx, dy)  # seen from the source, so i -> j and j -> i part
-            others = [(centres[u], centres[v]) for u, v in pairs if {u, v} != {i, tr.target}]
-            x, y = _free_spot(ax + 0.45 * dx + dy / norm * 20, ay + 0.45 * dy - dx / norm * 20, w, h, left, placed,
-                              others)
-            placed.append((x, y, w, h))
-            ids.append(node)
-            labels.append(text)
-            sizes.append((w, h))
-            positions.append((x, y))
-            edges += [(f"s{i}", node), (node, f"s{tr.target}")]
-    return GraphLayout(ids, labels, positions, sizes, edges)
+    # a denser FSM gets a wider circle, so that its conditions find room between the states, off the edges
+    trans = [(i, j, tr.target) for i, state in enumerate(fsm.states) for j, tr in enumerate(state.transitions)]
+    if S > 1:
+        radius += ROOM_PER_TRANSITION * max(0.0, len(trans) / S - 1)
+        centres = [(radius * math.cos(a), radius * math.sin(a))
+                   for a in (-math.pi / 2 + 2 * math.pi * k / S for k in range(S))]
+        placed = [(x, y, w, h) for (x, y), (w, h) in zip(centres, sizes, strict=True)]
+    # conditions: node S + m is transition m (in state order), between its source and its target
+    boxes: dict[int, tuple[float, float, float, float]] = dict(enumerate(placed))
+    wants = []
+    for i, _, t in trans:
+        (ax, ay), (bx, by) = centres[i], centres[t]
+        dx, dy = bx - ax, by - ay
+        norm = math.hypot(dx, dy) or 1.0
+        # 45 % of the way, on the left seen from the source, so that i -> t and t -> i part
+        wants.append(((ax + 0.45 * dx + dy / norm * 20, ay + 0.45 * dy - dx / norm * 20), math.atan2(-dx, dy)))
+
+    def edges_but(m: int) -> list[tuple[int, int, tuple, tuple]]:
+        """The edges of every condition but m: through its label once placed, else straight (where it will be)."""
+        out = []
+        for n, (i, _, t) in enumerate(trans):
+            if n == m:
+                continue
+            if S + n in boxes:
+                c = boxes[S + n][:2]
+                out += [(i, S + n, centres[i], c), (S + n, t, c, centres[t])]
+            else:
+                out.append((i, t, centres[i], centres[t]))
+        return out
+
+    # place each condition, then twice more each with all the others in place (the first pass guessed them)
+    for _ in range(3):
+        for m, (i, j, t) in enumerate(trans):
+            boxes.pop(S + m, None)
+            size = label_size(transition_label(fsm, i, j))
+            boxes[S + m] = (*_place(wants[m][0], wants[m][1], size, (i, t), boxes, edges_but(m)), *size)
+    ids += [f"s{i}:t{j}" for i, j, _ in trans]
+    labels += [transition_label(fsm, i, j) for i, j, _ in trans]
+    nodes = [boxes[n] for n in range(S + len(trans))]
+    edges = [e for i, j, t in trans for e in ((f"s{i}", f"s{i}:t{j}"), (f"s{i}:t{j}", f"s{t}"))]
+    return GraphLayout(ids, labels, [(x, y) for x, y, _, _ in nodes], [(w, h) for _, _, w, h in nodes], edges)
 
 
 def state_label(template: str, count: int, robots: int) -> str:
@@ -244,11 +299,13 @@ def state_label(template: str, count: int, robots: int) -> str:
 
 
 def graph_layout(fsm: FSM | str) -> GraphLayout:
-    """States on a circle (s0 on top) just wide enough for their labels; each condition label at the
-    free spot nearest a point 45 % of the way from its source to its target, on the left of the line
-    seen from the source, so that no two labels overlap (and, where a spot within 150 allows, off the
-    lines between other pairs of states, along which their edges run). A state's label gets the room it needs at its
-    largest (a two-digit count, MAX_DOTS dots). Computed once per FSM (cached by its text)."""
+    """States on a circle (s0 on top) just wide enough for their labels, wider by ROOM_PER_TRANSITION per
+    transition per state beyond one; each condition label at the spot nearest a point 45 % of the way
+    from its source to its target, on the left of the line seen from the source (so i -> j and j -> i
+    part), where it overlaps no other label and the fewest edges (state -> condition -> target, straight
+    lines between node centres) cross a label that is not theirs: none where a spot within 640 allows.
+    Three passes, the later ones with every other condition in place. A state's label gets the room it
+    needs at its largest (a two-digit count, MAX_DOTS dots). Computed once per FSM (cached by its text)."""
     return _layout(emit_fsm(_as_fsm(fsm), with_id=False))
 
 
