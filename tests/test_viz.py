@@ -74,7 +74,8 @@ def test_run_recording_reads_back_with_entities_rows_and_state_ids(tmp_path):
     # the context's label is the state index, drawn on each robot (two states of one behaviour differ by it)
     assert [(c["class_id"], c["class_description"]["info"]["label"]) for c in context] == [(0, "s0"), (1, "s1"),
                                                                                           (2, "s2")]
-    assert rrd["run/arena/robots"].static["Points2D:show_labels"] == [True]
+    headings = rrd["run/arena/headings"].static  # "s<k>" drawn by each robot's heading, in a colour that reads
+    assert headings["Arrows2D:show_labels"] == [True] and headings["Arrows2D:colors"] == [0xEBEBEBFF]
 
     robots = rrd["run/arena/robots"]
     assert robots.rows == {"step": T, "sim_time": T}

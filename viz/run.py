@@ -46,6 +46,7 @@ HEADING_LENGTH = 0.07
 STATE_COLOURS = ((31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189),
                  (23, 190, 207), (227, 119, 194), (188, 189, 34))
 TRANSITION_COLOUR = (170, 170, 170)
+HEADING_COLOUR = (235, 235, 235)
 LANE_WINDOWS = 100  # robot-state lanes show the majority state in each of (about) this many windows
 _CONDITION_TEXT = {
     Condition.BLACK_FLOOR: "black floor", Condition.GRAY_FLOOR: "gray floor", Condition.WHITE_FLOOR: "white floor",
@@ -415,12 +416,14 @@ def record_run(
         xy = poses[:, :, :2].reshape(-1, 2)
         heading = poses[:, :, 2].reshape(-1)
         vectors = np.stack([np.cos(heading), np.sin(heading)], axis=1) * HEADING_LENGTH
-        # labels from the context: "s<k>" on each robot
         rec.log(f"{prefix}/arena/robots", rr.Points2D.from_fields(radii=[ROBOT_RADIUS], draw_order=30.0,
-                                                                        show_labels=True), static=True)
+                                                                        show_labels=False), static=True)
         send(f"{prefix}/arena/robots", R, lambda k: rr.Points2D.columns(positions=xy[k], class_ids=class_ids[k]))
+        # the headings carry the labels ("s<k>", from the context): a label takes its instance's colour, and
+        # light grey reads on the label's dark box where blue or green would not (the robot keeps its colour)
         rec.log(f"{prefix}/arena/headings", rr.Arrows2D.from_fields(radii=[0.006], draw_order=31.0,
-                                                                          show_labels=False), static=True)
+                                                                          colors=[HEADING_COLOUR], show_labels=True),
+                static=True)
         send(f"{prefix}/arena/headings", R,
              lambda k: rr.Arrows2D.columns(origins=xy[k], vectors=vectors[k], class_ids=class_ids[k]))
     rec.log(f"{prefix}/arena/legend", rr.Points2D(legend_positions(arena, S), class_ids=list(range(S)),
