@@ -51,7 +51,17 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from benchmarks.prediction_quality import AGGREGATION, ELITES, SHELTER  # noqa: E402
-from estimators import interval_coverage, mean_within_spearman, nse, p_k, p_k_perfect, p_k_random  # noqa: E402
+from estimators import (  # noqa: E402
+    conformal_stretch,
+    interval_coverage,
+    leave_one_group_out_coverage,
+    mean_within_spearman,
+    needed_stretch,
+    nse,
+    p_k,
+    p_k_perfect,
+    p_k_random,
+)
 from optimizer.experiments import PredictionResult, make_targets, prediction_experiment  # noqa: E402
 from optimizer.search import RunStore  # noqa: E402
 from sim import SimJob, derive_seeds, run_job  # noqa: E402
@@ -73,6 +83,7 @@ THESIS_SPEARMAN = {"params-mild": {"dwis": 0.70, "dawis": 0.93, "ire": 0.0, "cwp
 THESIS_NSE = {"params-mild": {"dwis": 1.28, "dawis": 1.33, "naive": 7.6},
               "removal": {"dawis": 1.42, "dwis": 5.96, "ire": 8.86, "model": 20.1, "naive": 19.9}}
 Z = 1.96  # interval widening: z x the measured mean's standard error
+LEVEL = 0.95  # the coverage the calibrated intervals aim at (the issue: 90-97%)
 
 
 @dataclass(frozen=True)
@@ -340,6 +351,14 @@ def nse_median(rows: list[dict], estimator: str) -> float:
 def coverage(rows: list[dict], estimator: str, widened: bool) -> float:
     return interval_coverage(_col(rows, "measured_mean"), _col(rows, f"{estimator}_low"),
                              _col(rows, f"{estimator}_high"), _col(rows, "measured_se") if widened else None, Z)
+
+
+def calibrated(rows: list[dict], estimator: str) -> tuple[float, float, float]:
+    """(leave-one-base-out coverage, median half-width, factor on all bases) of conformally stretched intervals."""
+    args = (_col(rows, "measured_mean"), _col(rows, f"{estimator}_pred"), _col(rows, f"{estimator}_low"),
+            _col(rows, f"{estimator}_high"))
+    cov, width = leave_one_group_out_coverage(*args, [r["base"] for r in rows], _col(rows, "measured_se"), LEVEL, Z)
+    return cov, width, conformal_stretch(needed_stretch(*args, _col(rows, "measured_se"), Z), LEVEL)
 
 
 def p_k_table(rows: list[dict], ks: Sequence[int] = (1, 2, 3, 4)) -> dict[str, list[tuple[float, float, int]]]:
@@ -619,6 +638,23 @@ def write_report(out: Path, plan: dict, rows: list[dict], experiment: str, missi
     lines += _md_table(["kind", *ESTIMATORS],
                        [[k] + [f"{fmt(100 * coverage(sel, e, False), 0)} / {fmt(100 * coverage(sel, e, True), 0)}"
                                for e in ESTIMATORS] for k in kinds for sel in [[r for r in rows if r["kind"] == k]]])
+    lines += ["", "## Calibrated intervals", "",
+              f"The bootstrap intervals above resample the base's runs, so they hold the sampling noise of the "
+              f"prediction but not its bias: the error of a target the traces say little about. Split-conformal "
+              f"calibration stretches every interval about its prediction by one factor per estimator and kind, "
+              f"the smallest that would have covered {LEVEL:.0%} of the calibration targets (finite-sample "
+              f"quantile; `estimators.conformal_stretch`). Checked honestly, leave one base out: each base's "
+              f"targets are covered with the factor learned on the other bases only "
+              f"(`estimators.leave_one_group_out_coverage`; the measured mean's own noise allowed for as in the "
+              f"widened check). Cells: coverage / median half-width of the stretched interval (score units) / "
+              f"factor learned on all bases. inf: some targets' intervals have no width on the side they miss, "
+              f"or too few targets for the level.", ""]
+    lines += _md_table(["kind", *ESTIMATORS],
+                       [[k] + ["{} / {} / x{}".format(fmt(100 * c[0], 0), fmt(c[1], 2), fmt(c[2], 1))
+                               for e in ESTIMATORS for c in [calibrated(sel, e)]]
+                        for k in kinds for sel in [[r for r in rows if r["kind"] == k]]])
+    lines += ["", f"For scale: the median standard deviation of one run's score over the targets is "
+              f"{fmt(_nanmedian(_col(rows, 'measured_std')), 2)}."]
     lines += ["", "## Effective sample size", "", "Median ESS over targets (- for estimators without weights).", ""]
     lines += _md_table(["kind", *ESTIMATORS], [[k] + [fmt(_nanmedian(_col(sel, f"{e}_ess")), 1) for e in ESTIMATORS]
                                                for k in kinds for sel in [[r for r in rows if r["kind"] == k]]])

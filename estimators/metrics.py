@@ -130,3 +130,65 @@ def interval_coverage(measured: npt.ArrayLike, low: npt.ArrayLike, high: npt.Arr
     widen = z * np.nan_to_num(se[known], nan=0.0)
     inside = (lo[known] - widen <= J[known]) & (J[known] <= hi[known] + widen)
     return float(np.mean(inside))
+
+
+def _interval_arrays(*arrays: npt.ArrayLike) -> list[np.ndarray]:
+    out = [np.asarray(a, dtype=np.float64).ravel() for a in arrays]
+    if len({a.size for a in out}) != 1:
+        raise EstimatorError("measured, predicted, low, high and se must have one value per target: "
+                             + ", ".join(str(a.size) for a in out))
+    return out
+
+
+def needed_stretch(measured: npt.ArrayLike, predicted: npt.ArrayLike, low: npt.ArrayLike, high: npt.ArrayLike,
+                   measured_se: npt.ArrayLike | None = None, z: float = 1.96) -> npt.NDArray[np.float64]:
+    """Per target, the smallest factor c for which [P - c (P - low), P + c (high - P)] covers it.
+
+    Covered as in `interval_coverage`: the stretched interval reaches the measured mean's own z-interval.
+    0 when the target is covered already by the prediction itself, inf when the interval has no width
+    on the side of the miss (e.g. an estimator certain of a wrong value).
+    """
+    J, P, lo, hi = _interval_arrays(measured, predicted, low, high)
+    se = np.zeros_like(J) if measured_se is None else _interval_arrays(measured_se, J)[0]
+    above = J >= P
+    excess = np.where(above, J - z * se - P, P - (J + z * se))
+    side = np.where(above, hi - P, P - lo)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        need = np.where(excess <= 0, 0.0, np.where(side > 0, excess / side, np.inf))
+    return np.where(np.isnan(J) | np.isnan(P) | np.isnan(lo) | np.isnan(hi), np.nan, need)
+
+
+def conformal_stretch(needed: npt.ArrayLike, level: float = 0.95) -> float:
+    """Split-conformal factor from calibration targets' `needed_stretch`: the ceil((n + 1) level)-th smallest.
+
+    Stretching a new, exchangeable target's interval by it covers the target with probability at least
+    `level`. inf when there are too few calibration targets for that level, or too many need inf.
+    """
+    need = np.sort(np.asarray(needed, dtype=np.float64)[~np.isnan(np.asarray(needed, dtype=np.float64))])
+    k = math.ceil((need.size + 1) * level)
+    return float(need[k - 1]) if 0 < k <= need.size else math.inf
+
+
+def leave_one_group_out_coverage(measured: npt.ArrayLike, predicted: npt.ArrayLike, low: npt.ArrayLike,
+                                 high: npt.ArrayLike, groups: npt.ArrayLike, measured_se: npt.ArrayLike | None = None,
+                                 level: float = 0.95, z: float = 1.96) -> tuple[float, float]:
+    """Coverage of conformally stretched intervals, each group's factor calibrated on the other groups only.
+
+    Groups are bases: a factor learned on some bases is checked on a base it has not seen, as a user
+    would apply it to a new FSM. Returns (share of targets covered, median stretched half-width);
+    (nan, nan) with fewer than two groups.
+    """
+    need = needed_stretch(measured, predicted, low, high, measured_se, z)
+    _, _, lo, hi = _interval_arrays(measured, predicted, low, high)
+    g = np.asarray(groups).ravel()
+    if np.unique(g).size < 2:
+        return math.nan, math.nan
+    covered, widths = [], []
+    for group in np.unique(g):
+        c = conformal_stretch(need[g != group], level)
+        held = (g == group) & ~np.isnan(need)
+        covered += list(need[held] <= c)
+        with np.errstate(invalid="ignore"):
+            half = c * (hi[held] - lo[held]) / 2
+        widths += list(np.where(hi[held] > lo[held], half, 0.0))
+    return float(np.mean(covered)), float(np.median(widths))

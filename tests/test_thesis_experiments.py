@@ -16,7 +16,17 @@ import numpy as np
 import pytest
 
 from benchmarks import thesis_experiments as te
-from estimators import interval_coverage, mean_within_spearman, nse, p_k, p_k_perfect, p_k_random
+from estimators import (
+    conformal_stretch,
+    interval_coverage,
+    leave_one_group_out_coverage,
+    mean_within_spearman,
+    needed_stretch,
+    nse,
+    p_k,
+    p_k_perfect,
+    p_k_random,
+)
 from optimizer.experiments import make_targets
 from sim import derive_seeds, run_job, run_many
 from sim.errors import PfsmError
@@ -61,6 +71,32 @@ def test_interval_coverage_by_hand():
     # widened by 1.96 se: the 3rd reaches 2.9 + 0.196 >= 3
     assert interval_coverage(measured, low, high, se) == pytest.approx(2 / 3)
     assert math.isnan(interval_coverage([1.0], [math.nan], [math.nan]))
+
+
+def test_conformal_stretch_by_hand():
+    # predictions 10 with intervals [9, 12]: a distance above is measured against the upper side (2),
+    # one below against the lower side (1); a zero-width side that misses needs inf
+    measured, predicted = [10.5, 14.0, 7.0, 13.0, 10.0], [10.0] * 5
+    low, high = [9.0, 9.0, 9.0, 10.0, 9.0], [12.0, 12.0, 12.0, 10.0, 12.0]
+    need = needed_stretch(measured, predicted, low, high)
+    assert need.tolist() == [0.25, 2.0, 3.0, math.inf, 0.0]
+    # the measured mean's own noise: 1.96 * 0.5 of the 4.0 excess above is forgiven
+    assert needed_stretch([14.0], [10.0], [9.0], [12.0], [0.5])[0] == pytest.approx((4 - 0.98) / 2)
+    # n = 4, level 0.5: the ceil(5 * 0.5) = 3rd smallest; too few targets for 0.95: inf
+    assert conformal_stretch([3.0, 0.0, 2.0, 1.0], 0.5) == 2.0
+    assert conformal_stretch([3.0, 0.0, 2.0, 1.0], 0.95) == math.inf
+
+
+def test_leave_one_group_out_coverage_by_hand():
+    # two bases of three targets; needed stretches a: 0, 1, 2 and b: 0, 0.5, 4 (intervals [9, 11] around 10)
+    measured = [10.0, 11.0, 12.0, 10.0, 10.5, 14.0]
+    predicted, low, high = [10.0] * 6, [9.0] * 6, [11.0] * 6
+    groups = ["a"] * 3 + ["b"] * 3
+    # level 0.5: base a is checked with b's factor (the 2nd smallest of 0, 0.5, 4 = 0.5): covers 0 only;
+    # base b with a's factor (1): covers 0 and 0.5. 3 of 6; half-widths 0.5 x3 and 1 x3: median 0.75
+    coverage, width = leave_one_group_out_coverage(measured, predicted, low, high, groups, level=0.5)
+    assert coverage == pytest.approx(0.5) and width == pytest.approx(0.75)
+    assert math.isnan(leave_one_group_out_coverage(measured, predicted, low, high, ["a"] * 6)[0])
 
 
 def _rows() -> list[dict]:
@@ -172,7 +208,8 @@ def test_prediction_end_to_end(tiny):
         assert f"({name})" in text and (out / name).stat().st_size > 1000
         if name.endswith(".png"):
             assert (out / name).read_bytes()[:4] == b"\x89PNG"
-    for heading in ("Ranking within a base: Spearman", "NSE medians", "Interval coverage", "with the thesis"):
+    for heading in ("Ranking within a base: Spearman", "NSE medians", "Interval coverage", "Calibrated intervals",
+                    "with the thesis"):
         assert heading in text
     assert "thesis_experiments.py --scale tiny" in text and "3 runs x 400 steps x 6 robots" in text
     assert "| params-mild |" in text and "| removal |" in text
