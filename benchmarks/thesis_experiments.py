@@ -650,7 +650,7 @@ def write_report(out: Path, plan: dict, rows: list[dict], experiment: str, missi
               f"factor learned on all bases. inf: some targets' intervals have no width on the side they miss, "
               f"or too few targets for the level.", ""]
     lines += _md_table(["kind", *ESTIMATORS],
-                       [[k] + ["{} / {} / x{}".format(fmt(100 * c[0], 0), fmt(c[1], 2), fmt(c[2], 1))
+                       [[k] + [f"{fmt(100 * c[0], 0)} / {fmt(c[1], 2)} / x{fmt(c[2], 1)}"
                                for e in ESTIMATORS for c in [calibrated(sel, e)]]
                         for k in kinds for sel in [[r for r in rows if r["kind"] == k]]])
     lines += ["", f"For scale: the median standard deviation of one run's score over the targets is "

@@ -69,5 +69,5 @@ def rank(name: str, behaviour: FSM | None, targets: Sequence[FSM | Variant], tra
 
 __all__ = ["estimate", "improvement", "Improvement", "rank", "list_estimators", "register_estimator",
            "Neighbourhood", "Prediction", "RunStats", "EstimatorError", "nse", "pearson", "spearman", "p_k",
-           "p_k_random", "p_k_perfect", "mean_within_spearman", "interval_coverage", "needed_stretch", "conformal_stretch",
-           "leave_one_group_out_coverage"]
+           "p_k_random", "p_k_perfect", "mean_within_spearman", "interval_coverage", "needed_stretch",
+           "conformal_stretch", "leave_one_group_out_coverage"]
