@@ -124,7 +124,7 @@ def log_state_context(rec: rr.RecordingStream, path: str, fsm: FSM) -> None:
 CHAR_WIDTH, LINE_HEIGHT, BOX_MARGIN = 7.2, 24.0, 16.0
 MAX_DOTS = 20  # a state's label ends in a dot per robot (per robots/20 beyond 20): it grows with the count
 _GAP = 10.0  # least free space between two boxes
-ROOM_PER_TRANSITION = 90.0  # the states' circle widens by this per transition per state beyond one
+ROOM_PER_TRANSITION = 90.0  # the states' circle widens by up to this per transition per state beyond one
 
 
 def label_size(text: str) -> tuple[float, float]:
@@ -192,12 +192,12 @@ def _grown(c: tuple[float, float, float, float], gap: float = _GAP / 2) -> tuple
 
 def _place(want: tuple[float, float], angle: float, size: tuple[float, float], ends: tuple[int, int],
            boxes: dict[int, tuple[float, float, float, float]], segments: list[tuple[int, int, tuple, tuple]],
-           max_radius: float = 640.0) -> tuple[float, float]:
+           max_radius: float = 640.0) -> tuple[float, float, int]:
     """Where a condition's label goes: the point nearest `want` (rings of growing radius, each tried from
     `angle` outwards on both sides) where its box overlaps no placed box and the fewest edges cross a box
     that is not theirs: its own two edges (source -> it -> target, `ends`) through other boxes, and the
     other `segments` (node, node, from, to) through its box. The first spot with no crossing wins; where
-    none is within `max_radius`, the one with the fewest."""
+    none is within `max_radius`, the one with the fewest. Returns (x, y, crossings)."""
     w, h = size
     # the edge from the source may not cross the target's box, nor the edge to the target the source's
     not_src, not_dst = (np.array([_grown(b) for k, b in boxes.items() if k != end]).reshape(-1, 4) for end in ends)
@@ -225,39 +225,24 @@ def _place(want: tuple[float, float], angle: float, size: tuple[float, float], e
             cost += segment_hits(seg0, seg1, mine).sum(axis=0)
         i = int(np.argmin(cost))  # the first of the ring's best: nearest `angle`
         if cost[i] == 0:
-            return float(xy[i, 0]), float(xy[i, 1])
+            return float(xy[i, 0]), float(xy[i, 1]), 0
         if best is None or cost[i] < best[0]:
             best = (int(cost[i]), float(xy[i, 0]), float(xy[i, 1]))
     if best is None:
         raise RuntimeError("no free spot for a graph label")  # not reached for the sizes of an FSM
-    return best[1], best[2]
+    return best[1], best[2], best[0]
 
 
-@functools.lru_cache(maxsize=64)
-def _layout(fsm_text: str) -> GraphLayout:
-    fsm = _as_fsm(fsm_text)
+def _conditions(fsm: FSM, trans: list[tuple[int, int, int]], radius: float,
+                sizes: list[tuple[float, float]]) -> tuple[dict[int, tuple[float, float, float, float]], int]:
+    """States on a circle of `radius` (s0 on top) and each condition (node S + m: transition m, in state
+    order) placed between its source and its target: the boxes (x, y, w, h) by node, and how many
+    crossings of an edge and a label not its own were left."""
     S = fsm.n_states
-    names = state_labels(fsm)
-    ids = [f"s{k}" for k in range(S)]
-    labels = [f"{name}: {{}}" for name in names]
-    sizes = [label_size(state_label(t, MAX_DOTS, MAX_DOTS)) for t in labels]  # at their largest
-    radius = 0.0 if S == 1 else max(w for w, _ in sizes) / 2
-    while True:  # the smallest circle (in 5 % steps) on which the states keep clear of each other
-        centres = [(radius * math.cos(a), radius * math.sin(a))
-                   for a in (-math.pi / 2 + 2 * math.pi * k / S for k in range(S))]
-        placed = [(x, y, w, h) for (x, y), (w, h) in zip(centres, sizes, strict=True)]
-        if not any(_overlap(placed[a], placed[b], 3 * _GAP) for a in range(S) for b in range(a + 1, S)):
-            break
-        radius = radius * 1.05 + 10.0
-    # a denser FSM gets a wider circle, so that its conditions find room between the states, off the edges
-    trans = [(i, j, tr.target) for i, state in enumerate(fsm.states) for j, tr in enumerate(state.transitions)]
-    if S > 1:
-        radius += ROOM_PER_TRANSITION * max(0.0, len(trans) / S - 1)
-        centres = [(radius * math.cos(a), radius * math.sin(a))
-                   for a in (-math.pi / 2 + 2 * math.pi * k / S for k in range(S))]
-        placed = [(x, y, w, h) for (x, y), (w, h) in zip(centres, sizes, strict=True)]
-    # conditions: node S + m is transition m (in state order), between its source and its target
-    boxes: dict[int, tuple[float, float, float, float]] = dict(enumerate(placed))
+    centres = [(radius * math.cos(a), radius * math.sin(a))
+               for a in (-math.pi / 2 + 2 * math.pi * k / S for k in range(S))]
+    boxes: dict[int, tuple[float, float, float, float]] = {
+        k: (x, y, w, h) for k, ((x, y), (w, h)) in enumerate(zip(centres, sizes, strict=True))}
     wants = []
     for i, _, t in trans:
         (ax, ay), (bx, by) = centres[i], centres[t]
@@ -281,10 +266,41 @@ def _layout(fsm_text: str) -> GraphLayout:
 
     # place each condition, then twice more each with all the others in place (the first pass guessed them)
     for _ in range(3):
+        left = 0
         for m, (i, j, t) in enumerate(trans):
             boxes.pop(S + m, None)
             size = label_size(transition_label(fsm, i, j))
-            boxes[S + m] = (*_place(wants[m][0], wants[m][1], size, (i, t), boxes, edges_but(m)), *size)
+            x, y, cost = _place(wants[m][0], wants[m][1], size, (i, t), boxes, edges_but(m))
+            boxes[S + m] = (x, y, *size)
+            left += cost
+    return boxes, left
+
+
+@functools.lru_cache(maxsize=64)
+def _layout(fsm_text: str) -> GraphLayout:
+    fsm = _as_fsm(fsm_text)
+    S = fsm.n_states
+    names = state_labels(fsm)
+    ids = [f"s{k}" for k in range(S)]
+    labels = [f"{name}: {{}}" for name in names]
+    sizes = [label_size(state_label(t, MAX_DOTS, MAX_DOTS)) for t in labels]  # at their largest
+    radius = 0.0 if S == 1 else max(w for w, _ in sizes) / 2
+    while True:  # the smallest circle (in 5 % steps) on which the states keep clear of each other
+        centres = [(radius * math.cos(a), radius * math.sin(a))
+                   for a in (-math.pi / 2 + 2 * math.pi * k / S for k in range(S))]
+        placed = [(x, y, w, h) for (x, y), (w, h) in zip(centres, sizes, strict=True)]
+        if not any(_overlap(placed[a], placed[b], 3 * _GAP) for a in range(S) for b in range(a + 1, S)):
+            break
+        radius = radius * 1.05 + 10.0
+    trans = [(i, j, tr.target) for i, state in enumerate(fsm.states) for j, tr in enumerate(state.transitions)]
+    base = radius
+    # a denser FSM may need a wider circle, so that its conditions find room between the states, off the
+    # edges: the narrowest of 0, 1/4, .., all of ROOM_PER_TRANSITION per transition per state beyond one
+    # where no edge crosses a label not its own (the widest where none is)
+    for widen in np.linspace(0.0, 1.0, 5) * ROOM_PER_TRANSITION * max(0.0, len(trans) / max(S, 1) - 1):
+        boxes, crossings = _conditions(fsm, trans, base + widen, sizes)
+        if crossings == 0:
+            break
     ids += [f"s{i}:t{j}" for i, j, _ in trans]
     labels += [transition_label(fsm, i, j) for i, j, _ in trans]
     nodes = [boxes[n] for n in range(S + len(trans))]
@@ -300,8 +316,8 @@ def state_label(template: str, count: int, robots: int) -> str:
 
 
 def graph_layout(fsm: FSM | str) -> GraphLayout:
-    """States on a circle (s0 on top) just wide enough for their labels, wider by ROOM_PER_TRANSITION per
-    transition per state beyond one; each condition label at the spot nearest a point 45 % of the way
+    """States on a circle (s0 on top) just wide enough for their labels, wider (by at most
+    ROOM_PER_TRANSITION per transition per state beyond one) where its conditions need room; each condition label at the spot nearest a point 45 % of the way
     from its source to its target, on the left of the line seen from the source (so i -> j and j -> i
     part), where it overlaps no other label and the fewest edges (state -> condition -> target, straight
     lines between node centres) cross a label that is not theirs: none where a spot within 640 allows.
