@@ -223,7 +223,8 @@ def crossing_edges(positions: dict, boxes: dict, edges: list[tuple[str, str]]) -
                 hi = min(hi, q / p)
         return lo < hi
 
-    return [(u, v, n) for u, v in edges for n in boxes if n not in (u, v) and hits(positions[u], positions[v], boxes[n])]
+    return [(u, v, n) for u, v in edges for n in boxes
+            if n not in (u, v) and hits(positions[u], positions[v], boxes[n])]
 
 
 def label_boxes(rrd, prefix: str) -> list[tuple[float, float, float, float]]:

@@ -106,9 +106,9 @@ def run_views(prefix: str = "run", name: str | None = None, *, fsm: FSM | str | 
     import rerun.blueprint as rrb
 
     states = _fsm(fsm).n_states if fsm is not None else 0
-    middle = rrb.Vertical(_graph_and_text(prefix, fsm), *_run_plots(prefix), row_shares=[2.6, 1, 1, 1.2])
+    middle = rrb.Vertical(_graph_and_text(prefix, fsm), *_run_plots(prefix), row_shares=[3.0, 1, 1, 1.2])
     return rrb.Horizontal(arena_view(prefix, mission, states), middle, lanes_view(prefix),
-                          column_shares=[2.0, 1.6, 1.5], name=name)
+                          column_shares=[1.7, 2.0, 1.3], name=name)
 
 
 def run_blueprint(prefix: str = "run", timeline: str = "step", *, fsm: FSM | str | None = None,

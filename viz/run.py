@@ -317,12 +317,13 @@ def state_label(template: str, count: int, robots: int) -> str:
 
 def graph_layout(fsm: FSM | str) -> GraphLayout:
     """States on a circle (s0 on top) just wide enough for their labels, wider (by at most
-    ROOM_PER_TRANSITION per transition per state beyond one) where its conditions need room; each condition label at the spot nearest a point 45 % of the way
-    from its source to its target, on the left of the line seen from the source (so i -> j and j -> i
-    part), where it overlaps no other label and the fewest edges (state -> condition -> target, straight
-    lines between node centres) cross a label that is not theirs: none where a spot within 640 allows.
-    Three passes, the later ones with every other condition in place. A state's label gets the room it
-    needs at its largest (a two-digit count, MAX_DOTS dots). Computed once per FSM (cached by its text)."""
+    ROOM_PER_TRANSITION per transition per state beyond one) where its conditions need room; each
+    condition label at the spot nearest a point 45 % of the way from its source to its target, on the
+    left of the line seen from the source (so i -> j and j -> i part), where it overlaps no other label
+    and the fewest edges (state -> condition -> target, straight lines between node centres) cross a
+    label that is not theirs: none where a spot within 640 allows. Three passes, the later ones with
+    every other condition in place. A state's label gets the room it needs at its largest (a two-digit
+    count, MAX_DOTS dots). Computed once per FSM (cached by its text)."""
     return _layout(emit_fsm(_as_fsm(fsm), with_id=False))
 
 
