@@ -54,7 +54,7 @@ RANKER_OPTIONS: dict[str, dict[str, Any]] = {  # arm name -> SearchConfig option
     "all": {"estimator": "all"},
     "strict": {"accept_alpha": 0.05},  # the default, counting only race winners a paired t-test backs
 }
-# The loop of the first full run (before 2026-12-15, 14:00 UTC): visible candidates ranked by expected
+# The loop of the first full run (up to commit bd1344d): visible candidates ranked by expected
 # gain, any accepted improvement reset --patience, restarts from one perturbation. Its arms are kept as
 # "<arm>-v1" (their run directories and results).
 V1_LOOP = {"rank_by": "ei", "progress": "accepted", "restart_designs": 1}
