@@ -324,8 +324,12 @@ class SearchRecorder:
 
     def _on_restart(self, event: dict[str, Any]) -> None:
         self.iteration = event["iteration"]
-        self._log(f"it {self.iteration}: no improvement for {self.config.get('patience')} iterations; restart "
-                  f"from a perturbed best (measured {event['mean']:.6g})", "WARN")
+        progress = ("a new current better on fresh seeds" if self.config.get("progress", "fresh") == "fresh"
+                    else "an accepted improvement")
+        designs = event.get("size", 1)
+        point = "a perturbed best" if designs == 1 else f"the best of {designs} perturbed bests"
+        self._log(f"it {self.iteration}: no progress ({progress}) for {self.config.get('patience')} iterations; "
+                  f"restart from {point} (measured {event['mean']:.6g})", "WARN")
         self._set_current(event["fsm"], float(event["mean"]), f"it {self.iteration}: restart", may_be_best=False)
 
     def _on_test(self, event: dict[str, Any]) -> None:
