@@ -71,6 +71,19 @@ def read_search(path: Path) -> tuple[list[dict], list[dict]]:
     return raced, accepted
 
 
+def slot_costs(path: Path) -> dict[str, dict[str, float]]:
+    """Per slot: candidates raced (measured at the first stage) and the runs they cost."""
+    out: dict[str, dict[str, float]] = defaultdict(lambda: {"raced": 0, "runs": 0})
+    first: int | None = None
+    for line in path.read_text().splitlines():
+        e = json.loads(line)
+        if e["event"] == "measure" and e["role"] == "candidate":
+            first = e["runs"] if first is None else first
+            out[e["slot"]]["runs"] += e["new_runs"]
+            out[e["slot"]]["raced"] += e["runs"] == first
+    return out
+
+
 def spearman_ci(x: np.ndarray, y: np.ndarray, rng: np.random.Generator, n_boot: int = 2000) -> tuple[float, float,
                                                                                                        float]:
     rho = float(spearmanr(x, y)[0])
@@ -91,6 +104,7 @@ def main() -> None:
              "# 1. visible candidates: predicted gain vs measured first-stage paired gain "
              "(Spearman rho [95% bootstrap])"]
     operators: dict[tuple[str, str], list[dict]] = defaultdict(list)
+    slot_rows: list[tuple[str, str, str, dict]] = []
     for scenario in sorted(p for p in args.runs_dir.iterdir() if p.is_dir()):
         for arm in sorted(p for p in scenario.iterdir() if p.is_dir()):
             logs = [p / "events.jsonl" for p in sorted(arm.glob("seed-*"))
@@ -98,10 +112,19 @@ def main() -> None:
             if not logs:
                 continue
             raced, accepted = [], []
+            slots: dict[str, dict[str, float]] = defaultdict(lambda: defaultdict(float))
             for log in logs:
                 r, a = read_search(log)
                 raced += r
                 accepted += a
+                for slot, stats in slot_costs(log).items():
+                    for key, value in stats.items():
+                        slots[slot][key] += value
+            for a in accepted:
+                slots[a["slot"]]["accepted"] += 1
+                slots[a["slot"]]["gain"] += a["fresh"]
+            slot_rows += [(scenario.name, arm.name, slot, {k: int(v) if k != "gain" else v for k, v in s.items()})
+                          for slot, s in sorted(slots.items()) if s["raced"]]
             for a in accepted:
                 operators[(scenario.name, a["operator"])].append({**a, "arm": arm.name})
             rows = [r for r in raced if r["expected_gain"] is not None]
@@ -121,14 +144,12 @@ def main() -> None:
         fresh = np.array([r["fresh"] for r in rows])
         lines.append(f"{scenario:20s} {op:24s} n={len(rows):3d} selected {sel:+9.3f}  fresh {fresh.mean():+9.3f}  "
                      f"fresh > 0: {np.mean(fresh > 0):.0%}")
-    by_slot: dict[tuple[str, str], list[float]] = defaultdict(list)
-    for (scenario, _), rows in operators.items():
-        for r in rows:
-            by_slot[(scenario, r["slot"])].append(r["fresh"])
-    lines.append("\n# by slot (visible: ranked by the estimator; invisible/flat: the invisible share; random, "
-                 "all: baseline rankers)")
-    for (scenario, slot), fresh in sorted(by_slot.items()):
-        lines.append(f"{scenario:20s} {slot:10s} n={len(fresh):3d} mean fresh gain {np.mean(fresh):+9.3f}")
+    lines.append("\n# 3. by slot, per arm (visible: ranked by the estimator; invisible: the invisible share; random, "
+                 "all: baseline rankers): candidates raced, runs they cost, improvements accepted, and the fresh "
+                 "gain those bought per 100 runs of the slot")
+    for scenario, arm, slot, s in slot_rows:
+        lines.append(f"{scenario:20s} {arm:11s} {slot:10s} raced {s['raced']:5d} runs {s['runs']:6d} accepted "
+                     f"{s['accepted']:4d} fresh gain per 100 runs {100 * s['gain'] / max(s['runs'], 1):+10.3f}")
     text = "\n".join(lines) + "\n"
     print(text)
     args.out.write_text(text)

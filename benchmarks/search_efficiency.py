@@ -50,8 +50,10 @@ IRACE_MIN_BUDGET = 1008  # irace 3.5 refuses less for this grammar (101 paramete
 RANKER_OPTIONS: dict[str, dict[str, Any]] = {  # arm name -> SearchConfig options
     "default": {},
     "dwis": {"estimator": "dwis", "rank_by": "estimate", "invisible_slots": 0},
-    "random": {"estimator": "random"},
-    "all": {"estimator": "all"},
+    # the share of invisible slots means nothing to these rankers: pinned to the first loop's value, so that
+    # their run directories of before the default changed (to 4) still resume
+    "random": {"estimator": "random", "invisible_slots": 3},
+    "all": {"estimator": "all", "invisible_slots": 3},
     "strict": {"accept_alpha": 0.05},  # the default, counting only race winners a paired t-test backs
 }
 # The loop of the first full run (up to commit bd1344d): visible candidates ranked by expected

@@ -69,7 +69,7 @@ class SearchConfig:
     estimator: str = "dwis"  # an estimator name, or a ranker in RANKERS
     estimator_options: dict[str, Any] = field(default_factory=dict)
     rank_by: str = "estimate"  # see RANK_BY; the point delta ranks best (benchmarks/ranker_in_search.py)
-    invisible_slots: int = 3  # of the top-k, kept for candidates the estimator cannot see (at most top_k - 1)
+    invisible_slots: int = 4  # of the top-k, for what the estimator cannot see (they buy more: ranker_in_search.py)
     invisible_ranker: str = "random"  # or an estimator that sees behaviour changes, e.g. "model"
     race_first: int = 2  # seeds of a race's first stage (0: no racing, every candidate on all --runs)
     race_alpha: float = 0.5  # level of the paired test that drops a candidate (0.5: as soon as it is behind)
