@@ -299,8 +299,10 @@ def test_the_estimator_keeps_a_slot_even_when_the_invisible_share_asks_for_all(t
             assert "visible" in e["slots"]
 
 
-def test_slots_rank_visible_candidates_by_expected_gain_and_keep_a_share_for_the_invisible(tmp_path):
-    config = SearchConfig(**{**SMALL, "budget": 60, "top_k": 3, "invisible_slots": 1, "neighbours": 10})
+@pytest.mark.parametrize(("rank_by", "key"), [("estimate", "delta"), ("ei", "expected_gain")])
+def test_slots_rank_visible_candidates_by_rank_by_and_keep_a_share_for_the_invisible(tmp_path, rank_by, key):
+    config = SearchConfig(**{**SMALL, "budget": 60, "top_k": 3, "invisible_slots": 1, "neighbours": 10,
+                             "rank_by": rank_by})
     search(config, tmp_path)
     log = events(tmp_path)
     hoods = [e for e in log if e["event"] == "neighbourhood"]
@@ -314,12 +316,35 @@ def test_slots_rank_visible_candidates_by_expected_gain_and_keep_a_share_for_the
         # the invisible pool gets its share unless it is empty; more only when the visible pool ran out
         assert n_blind == min(1, len(blind)) or (n_vis == len(visible) and n_blind <= len(blind))
         raced = [i for i, slot in zip(chosen, slots, strict=True) if slot == "visible"]
-        by_gain = sorted(visible, key=lambda i: (-cands[i]["expected_gain"], -cands[i]["delta"], i))
-        assert raced == by_gain[:n_vis]
+        by_key = sorted(visible, key=lambda i: (-cands[i][key], -cands[i]["delta"], i))
+        assert raced == by_key[:n_vis]
         assert all(cands[i]["evidence"] in ("invisible", "flat") for i, s in zip(chosen, slots, strict=True)
                    if s == "invisible")
     raced_slots = {e["slot"] for e in log if e["event"] == "measure" and e["role"] == "candidate"}
     assert raced_slots <= {"visible", "invisible"} and raced_slots
+
+
+@pytest.mark.parametrize(("rank_by", "best_first"), [("estimate", True), ("ei", False)])
+def test_rank_by_picks_its_own_key(tmp_path, monkeypatch, rank_by, best_first):
+    """Predictions where the point delta and the expected gain disagree: each --rank-by follows its own."""
+    import estimators
+    from estimators import Improvement
+
+    def crafted(name, behaviour, targets, traces, **options):  # delta falls, expected gain rises, with the index
+        return [Improvement(value=0.0, delta=-float(i), p_improve=0.5, expected_gain=float(i), lower=-float(i),
+                            ess=1.0, flat=False) for i in range(len(targets))]
+
+    monkeypatch.setattr(estimators, "improvement", crafted)
+    config = SearchConfig(**{**SMALL, "budget": 40, "top_k": 3, "invisible_slots": 1, "neighbours": 20,
+                             "rank_by": rank_by})
+    search(config, tmp_path)
+    hoods = [e for e in events(tmp_path) if e["event"] == "neighbourhood" and
+             sum(c["evidence"] == "visible" for c in e["candidates"]) > 2]
+    assert hoods
+    for e in hoods:
+        visible = [i for i, c in enumerate(e["candidates"]) if c["evidence"] == "visible"]
+        raced = [i for i, slot in zip(e["chosen"], e["slots"], strict=True) if slot == "visible"]
+        assert raced == (visible[:len(raced)] if best_first else visible[::-1][:len(raced)])
 
 
 def test_a_strict_acceptance_counts_only_significant_race_winners(tmp_path):
