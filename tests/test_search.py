@@ -237,7 +237,7 @@ def test_ctrl_c_stops_cleanly_with_a_resume_hint(tmp_path):
     _wait_for_measurements(out, 2, proc)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
-    assert proc.returncode == 130
+    assert proc.returncode == 130, err[-2000:]
     assert f"pfsm search --resume {out}" in err
     assert "Traceback" not in err
     assert read_config(out).budget == 300
