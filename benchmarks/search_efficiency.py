@@ -127,20 +127,42 @@ class TestScores:
 
 
 def search_trajectory(out: Path) -> list[tuple[int, str]]:
-    """(runs spent, best-so-far FSM by its search-seed mean) at every change of the best."""
+    """(runs spent, best-so-far FSM) at every change of the search's own best, replayed from its log.
+
+    As `optimizer.search` keeps it: the start (the initial FSM, or the population winner measured
+    again on fresh seeds), then every new current whose mean beats the best: an improvement by its
+    mean on the fresh seeds of the next epoch (its `baseline`, when the budget allowed one), a
+    sideways move by its race mean. Restart points never become the best on their own. The change
+    counts at the runs spent when the search knew it (after the baseline). The final point is the
+    FSM the search returns (checked by tests/test_search_efficiency.py).
+    """
     best, points = -np.inf, []
+    pending: tuple[str, float] | None = None  # an improvement (or the population winner) awaiting its baseline
+
+    def offer(fsm: str, mean: float, used: int) -> None:
+        nonlocal best
+        if mean > best:
+            best = mean
+            points.append((used, fsm))
+
     for line in (out / "events.jsonl").read_text().splitlines():
         e = json.loads(line)
-        if e["event"] == "end":
+        kind = e["event"]
+        if kind == "baseline" and pending is not None:
+            offer(pending[0], e["mean"], e["budget_used"])
+            pending = None
+            continue
+        if pending is not None and kind != "measure":  # no baseline came: the budget was spent
+            offer(*pending, e.get("budget_used", points[-1][0] if points else 0))
+            pending = None
+        if kind == "end":
             break
-        mean = None
-        if e["event"] in ("population", "restart") or (e["event"] == "decision" and e["accepted"]):
-            mean = e["mean"]
-        elif e["event"] == "measure" and e["role"] == "initial":
-            mean = e["mean"]
-        if mean is not None and mean > best:
-            best = mean
-            points.append((e.get("budget_used", points[-1][0] if points else 0), e["fsm"]))
+        if kind == "measure" and e["role"] == "initial":
+            offer(e["fsm"], e["mean"], e["budget_used"])
+        elif kind == "population" or (kind == "decision" and e["accepted"] and e["improved"]):
+            pending = (e["fsm"], e["mean"])
+        elif kind == "decision" and e["accepted"]:  # sideways: its race scores become the current's
+            offer(e["fsm"], e["mean"], e["budget_used"])
     return points
 
 

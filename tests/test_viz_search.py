@@ -277,7 +277,8 @@ def test_recorder_on_scripted_events_logs_decisions_scatter_and_replays(tmp_path
     neighbourhood = [t for t in texts if t.startswith("it 1: 7 neighbours")][0]
     assert "3 visible, 1 duplicate, 1 noop, 1 invisible, 1 flat" in neighbourhood
     assert "raced: 'm8' [visible], 'm6' [visible], 'm9' [invisible]" in neighbourhood
-    assert [levels[t] for t in texts if t.startswith("it 3: no progress (a new current better on fresh seeds)")] == ["WARN"]
+    restart = "it 3: no progress (a new current better on fresh seeds)"
+    assert [levels[t] for t in texts if t.startswith(restart)] == ["WARN"]
     assert "test: the start FSM scores 1.5 on 2 fresh seeds" in texts
     assert "test: the best FSM scores 2.25 on 2 fresh seeds" in texts
     assert texts[-1].startswith("search ended (budget): best 2.8 on the search seeds, 2.25 on fresh test seeds")

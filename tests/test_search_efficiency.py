@@ -1,0 +1,27 @@
+"""The search benchmark's best-so-far curve follows the search's own best, not the luckiest race mean."""
+
+from __future__ import annotations
+
+import pytest
+
+from benchmarks.search_efficiency import search_trajectory
+from optimizer.search import SearchConfig, search
+from sim.fsm import emit_fsm, parse_fsm
+
+# tiny but real (as tests/test_search.py's SMALL), long enough for improvements, sideways moves and restarts
+TINY = dict(mission="aggregation", top_k=3, neighbours=8, runs=4, steps=60, robots=6, estimator="dwis",
+            population=4, test_runs=0, patience=2, restart_designs=2)
+
+
+def canonical(text: str) -> str:
+    return emit_fsm(parse_fsm(text), with_id=False)
+
+
+@pytest.mark.parametrize("seed", [5, 6, 7])
+def test_the_curve_ends_on_the_fsm_the_search_returns(tmp_path, seed):
+    result = search(SearchConfig(**TINY, budget=160, seed=seed), tmp_path)
+    points = search_trajectory(tmp_path)
+    assert canonical(points[-1][1]) == canonical(result.best_fsm)
+    assert canonical(points[0][1]) == canonical(result.start_fsm)
+    used = [u for u, _ in points]
+    assert used == sorted(used) and used[-1] <= result.budget_used
