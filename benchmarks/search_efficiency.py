@@ -4,15 +4,17 @@ Every search is a run directory under --runs-dir (default benchmarks/runs/search
 `optimizer.search.search` resumes: a killed benchmark continues where it stopped and never
 recomputes a completed run. Searches are run seed by seed across the arms, so a partial benchmark
 covers every arm. The score that selected an FSM is biased (winner's curse), so every curve is
-the best-so-far FSM *as the search saw it* at each checkpoint, measured on the 30 fresh test
-seeds of `optimizer.search.fresh_seeds` (the same for every arm and disjoint from every search
-seed); test runs are cached in --runs-dir/test_scores.jsonl.
+the search's own best-so-far FSM at each checkpoint (what it would return if stopped there,
+replayed from its log by `search_trajectory`), measured on the 30 fresh test seeds of
+`optimizer.search.fresh_seeds` (the same for every arm and disjoint from every search seed);
+test runs are cached in --runs-dir/test_scores.jsonl.
 
 Arms (--scale full: 2500 steps, 20 robots, --runs 10):
     foraging-random:  from random starts, 5 search seeds, budget 2000: default, random, irace
-    foraging-elite:   from elite 947, 5 seeds, budget 1000: default, dwis (plain top-k by the
-                      point estimate, no invisible share), random, all
+    foraging-elite:   from elite 947, 5 seeds, budget 1000: default, random, dwis (plain top-k by
+                      the point estimate, no invisible share), all
     aggregation, shelter: from random starts, 3 seeds, budget 1000: default, random, irace
+    <arm>-v1: the same arm with the loop of the first full run (see V1_LOOP)
 irace is Debian's r-cran-irace 3.5 over the Chocolate grammar with pfsm as its target runner
 (benchmarks/irace/); its best-so-far is its elite after each iteration. irace refuses a budget
 below 1008 for this grammar, so its 1000-run arms get 1008 (its curve is read at the same
