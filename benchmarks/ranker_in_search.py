@@ -29,14 +29,16 @@ HERE = Path(__file__).parent
 PREDICTIONS = ("expected_gain", "p_improve", "delta")
 
 
-def read_search(path: Path) -> tuple[list[dict], list[dict]]:
-    """(visible candidates with prediction and first-stage gain, accepted improvements with both gains)."""
+def read_search(path: Path) -> tuple[list[dict], list[dict], dict[str, dict[str, float]]]:
+    """(visible candidates with prediction and first-stage gain, accepted improvements with both gains,
+    per slot the candidates raced and the runs they cost)."""
     raced: list[dict] = []
     accepted: list[dict] = []
+    slots: dict[str, dict[str, float]] = defaultdict(lambda: {"raced": 0, "runs": 0})
     current: list[float] | None = None
     last: dict[str, list[float]] = {}
     chosen: dict[str, tuple[str, dict]] = {}
-    first_stage: int | None = None
+    first_stage: int | None = None  # seeds of a race's first stage (every raced candidate reaches it)
     pending: dict | None = None
     for line in path.read_text().splitlines():
         e = json.loads(line)
@@ -45,6 +47,10 @@ def read_search(path: Path) -> tuple[list[dict], list[dict]]:
             last[e["fsm"]] = e["scores"]
             if e["role"] in ("initial", "baseline"):
                 current = e["scores"]
+            if e["role"] == "candidate":
+                first_stage = e["runs"] if first_stage is None else first_stage
+                slots[e["slot"]]["runs"] += e["new_runs"]
+                slots[e["slot"]]["raced"] += e["runs"] == first_stage
             if e["role"] == "candidate" and e["fsm"] in chosen and e["runs"] == first_stage:
                 slot, cand = chosen.pop(e["fsm"])
                 if slot == "visible" and current is not None:
@@ -53,7 +59,6 @@ def read_search(path: Path) -> tuple[list[dict], list[dict]]:
         elif kind == "neighbourhood":
             chosen = {e["candidates"][i]["fsm"]: (slot, e["candidates"][i]) for i, slot in
                       zip(e["chosen"], e["slots"], strict=True)}
-            first_stage = None
         elif kind == "decision":
             if e["accepted"]:
                 current = last[e["fsm"]]
@@ -66,22 +71,7 @@ def read_search(path: Path) -> tuple[list[dict], list[dict]]:
             pending = None
         elif kind in ("population", "restart"):
             current = last[e["fsm"]]
-        if kind == "measure" and e["role"] == "candidate" and first_stage is None:
-            first_stage = e["runs"]
-    return raced, accepted
-
-
-def slot_costs(path: Path) -> dict[str, dict[str, float]]:
-    """Per slot: candidates raced (measured at the first stage) and the runs they cost."""
-    out: dict[str, dict[str, float]] = defaultdict(lambda: {"raced": 0, "runs": 0})
-    first: int | None = None
-    for line in path.read_text().splitlines():
-        e = json.loads(line)
-        if e["event"] == "measure" and e["role"] == "candidate":
-            first = e["runs"] if first is None else first
-            out[e["slot"]]["runs"] += e["new_runs"]
-            out[e["slot"]]["raced"] += e["runs"] == first
-    return out
+    return raced, accepted, slots
 
 
 def spearman_ci(x: np.ndarray, y: np.ndarray, rng: np.random.Generator, n_boot: int = 2000) -> tuple[float, float,
@@ -114,10 +104,10 @@ def main() -> None:
             raced, accepted = [], []
             slots: dict[str, dict[str, float]] = defaultdict(lambda: defaultdict(float))
             for log in logs:
-                r, a = read_search(log)
+                r, a, costs = read_search(log)
                 raced += r
                 accepted += a
-                for slot, stats in slot_costs(log).items():
+                for slot, stats in costs.items():
                     for key, value in stats.items():
                         slots[slot][key] += value
             for a in accepted:
