@@ -656,7 +656,7 @@ class _Search:
             stale = 0 if progress else stale + 1
             if c.patience and stale >= c.patience:
                 if not c.restart:
-                    self.reason = f"no improvement in {c.patience} iterations"
+                    self.reason = f"no progress in {c.patience} iterations"
                     return
                 if self.m.budget_used + c.runs > c.budget:
                     self.reason = "budget"

@@ -132,8 +132,8 @@ def test_search_recording_reads_back_and_does_not_change_the_search(tmp_path):
 
 CONFIG = {"mission": "foraging", "budget": 30, "runs": 3, "top_k": 3, "neighbours": 6, "estimator": "dwis",
           "rank_by": "ei", "invisible_slots": 1, "invisible_ranker": "random", "race_first": 2, "race_alpha": 0.1,
-          "population": 2, "sideways": 3, "seed": 0, "patience": 1, "restart": True, "initial": None,
-          "test_runs": 2}
+          "population": 2, "sideways": 3, "seed": 0, "patience": 1, "progress": "fresh", "restart": True,
+          "initial": None, "test_runs": 2}
 
 
 def test_recorder_on_scripted_events_logs_decisions_scatter_and_replays(tmp_path):

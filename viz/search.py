@@ -324,7 +324,8 @@ class SearchRecorder:
 
     def _on_restart(self, event: dict[str, Any]) -> None:
         self.iteration = event["iteration"]
-        progress = ("a new current better on fresh seeds" if self.config.get("progress", "fresh") == "fresh"
+        # a log from before --progress existed counted every accepted improvement
+        progress = ("a new current better on fresh seeds" if self.config.get("progress", "accepted") == "fresh"
                     else "an accepted improvement")
         designs = event.get("size", 1)
         point = "a perturbed best" if designs == 1 else f"the best of {designs} perturbed bests"
