@@ -12,9 +12,12 @@ test runs are cached in --runs-dir/test_scores.jsonl.
 Arms (--scale full: 2500 steps, 20 robots, --runs 10):
     foraging-random:  from random starts, 5 search seeds, budget 2000: default, random, irace
     foraging-elite:   from elite 947, 5 seeds, budget 1000: default, random, dwis (plain top-k by
-                      the point estimate, no invisible share), all
+                      the point estimate, no invisible share), all, strict (accept only
+                      race winners a one-sided paired t-test backs at 0.05)
     aggregation, shelter: from random starts, 3 seeds, budget 1000: default, random, irace
-    <arm>-v1: the same arm with the loop of the first full run (see V1_LOOP)
+    <arm>-v2: the same arm without coupled replay (see V2_LOOP), the second full run
+    <arm>-v1: the same arm with the loop of the first full run (see V1_LOOP; kept in the
+              run directories and in ranker_in_search.py, no longer in these tables)
 irace is Debian's r-cran-irace 3.5 over the Chocolate grammar with pfsm as its target runner
 (benchmarks/irace/); its best-so-far is its elite after each iteration. irace refuses a budget
 below 1008 for this grammar, so its 1000-run arms get 1008 (its curve is read at the same
@@ -61,8 +64,12 @@ RANKER_OPTIONS: dict[str, dict[str, Any]] = {  # arm name -> SearchConfig option
 # The loop of the first full run (up to commit bd1344d): visible candidates ranked by expected
 # gain, any accepted improvement reset --patience, restarts from one perturbation. Its arms are kept as
 # "<arm>-v1" (their run directories and results).
-V1_LOOP = {"rank_by": "ei", "progress": "accepted", "restart_designs": 1}
-RANKER_OPTIONS |= {f"{arm}-v1": {**V1_LOOP, **options} for arm, options in RANKER_OPTIONS.items()}
+V1_LOOP = {"rank_by": "ei", "progress": "accepted", "restart_designs": 1, "replay": False}
+# The loop of the second full run (up to commit 2e6ea6e): every candidate's runs simulated, none read off
+# the current's traces (optimizer.search's `replay`).
+V2_LOOP = {"replay": False}
+RANKER_OPTIONS |= ({f"{arm}-v1": {**V1_LOOP, **options} for arm, options in RANKER_OPTIONS.items()}
+                   | {f"{arm}-v2": {**V2_LOOP, **options} for arm, options in RANKER_OPTIONS.items()})
 
 
 @dataclass(frozen=True)
@@ -87,12 +94,12 @@ class Scale:
 
 SCALES = {
     "full": Scale(2500, 20, 10, 30, (
-        Scenario("foraging-random", "foraging", 2000, 5, ("default", "random", "irace", "default-v1", "random-v1")),
-        Scenario("foraging-elite", "foraging", 1000, 5, ("default", "random", "dwis", "all", "default-v1",
-                                                         "random-v1", "dwis-v1", "all-v1", "strict-v1"), ELITE_947),
-        Scenario("aggregation-random", "aggregation", 1000, 3, ("default", "random", "irace", "default-v1",
-                                                                "random-v1")),
-        Scenario("shelter-random", "shelter", 1000, 3, ("default", "random", "irace", "default-v1", "random-v1")),
+        Scenario("foraging-random", "foraging", 2000, 5, ("default", "random", "irace", "default-v2", "random-v2")),
+        Scenario("foraging-elite", "foraging", 1000, 5, ("default", "random", "dwis", "all", "strict", "default-v2",
+                                                         "random-v2", "dwis-v2", "all-v2"), ELITE_947),
+        Scenario("aggregation-random", "aggregation", 1000, 3, ("default", "random", "irace", "default-v2",
+                                                                "random-v2")),
+        Scenario("shelter-random", "shelter", 1000, 3, ("default", "random", "irace", "default-v2", "random-v2")),
     )),
     "small": Scale(400, 20, 4, 10, (
         Scenario("foraging-random", "foraging", 120, 2, ("default", "random")),
@@ -296,32 +303,34 @@ def targets(figure: dict[str, dict[str, tuple[list[int], np.ndarray]]]) -> list[
         med = np.nanmedian(curves, axis=0)
         return next((p for p, m in zip(points, med, strict=True) if m >= level), None)
 
-    fr = "foraging-random"
-    d, i = final(fr, "default"), final(fr, "irace")
-    if d and i:
-        reach = first_reaching(fr, "default", i[0])
-        out.append(f"- {fr}: default {d[0]:.1f} (n={d[3]}) vs irace {i[0]:.1f} (n={i[3]}) at the end: "
-                   f"{'met' if d[0] >= i[0] else 'missed'}; {_bands(d, i)}; "
-                   f"default reaches irace's final median at {reach if reach else 'no checkpoint'} "
-                   f"({'met' if reach and reach <= 1000 else 'missed'}: at most 1000)")
-    fe = "foraging-elite"
-    d = final(fe, "default")
-    if d:
-        out.append(f"- {fe}: default {d[0]:.1f} (n={d[3]}) after 1000 runs: {'met' if d[0] >= 43 else 'missed'} "
-                   "(at least 43)")
-        a = final(fe, "all")
-        if a:
-            reach = first_reaching(fe, "default", a[0])
-            out.append(f"- {fe}: default reaches `all`'s final median {a[0]:.1f} at "
-                       f"{reach if reach else 'no checkpoint'} ({'met' if reach and reach <= 1000 / 3 else 'missed'}: "
-                       "at most 1/3 of `all`'s 1000)")
-    for scenario, arms in figure.items():
-        if "default" in arms and "random" in arms:
-            dm = np.nanmedian(arms["default"][1], axis=0)
-            rm = np.nanmedian(arms["random"][1], axis=0)
-            worse = [p for p, a, b in zip(arms["default"][0], dm, rm, strict=True) if a < b]
-            out.append(f"- {scenario}: default no worse than random at every checkpoint: "
-                       f"{'met' if not worse else 'missed at ' + ', '.join(map(str, worse))}")
+    for loop in ("", "-v2"):  # the current loop's arms, then the second full run's
+        default, random_, all_ = (f"{arm}{loop}" for arm in ("default", "random", "all"))
+        fr = "foraging-random"
+        d, i = final(fr, default), final(fr, "irace")
+        if d and i:
+            reach = first_reaching(fr, default, i[0])
+            out.append(f"- {fr}: {default} {d[0]:.1f} (n={d[3]}) vs irace {i[0]:.1f} (n={i[3]}) at the end: "
+                       f"{'met' if d[0] >= i[0] else 'missed'}; {_bands(d, i)}; "
+                       f"{default} reaches irace's final median at {reach if reach else 'no checkpoint'} "
+                       f"({'met' if reach and reach <= 1000 else 'missed'}: at most 1000)")
+        fe = "foraging-elite"
+        d = final(fe, default)
+        if d:
+            out.append(f"- {fe}: {default} {d[0]:.1f} (n={d[3]}) after 1000 runs: "
+                       f"{'met' if d[0] >= 43 else 'missed'} (at least 43)")
+            a = final(fe, all_)
+            if a:
+                reach = first_reaching(fe, default, a[0])
+                out.append(f"- {fe}: {default} reaches `{all_}`'s final median {a[0]:.1f} at "
+                           f"{reach if reach else 'no checkpoint'} "
+                           f"({'met' if reach and reach <= 1000 / 3 else 'missed'}: at most 1/3 of its 1000)")
+        for scenario, arms in figure.items():
+            if default in arms and random_ in arms:
+                dm = np.nanmedian(arms[default][1], axis=0)
+                rm = np.nanmedian(arms[random_][1], axis=0)
+                worse = [p for p, a, b in zip(arms[default][0], dm, rm, strict=True) if a < b]
+                out.append(f"- {scenario}: {default} no worse than {random_} at every checkpoint: "
+                           f"{'met' if not worse else 'missed at ' + ', '.join(map(str, worse))}")
     return out
 
 

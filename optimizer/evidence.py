@@ -11,6 +11,10 @@ Three kinds of candidate, from the structure of the change and the states the tr
   decisions only, so an IS estimator cannot see the effect.
 - `VISIBLE`: the change alters only the transition structure of visited states (conditions,
   parameters, targets, added or removed transitions and states): the weights carry the evidence.
+
+The search adds `TWIN` from the runs themselves: a candidate whose every run on the current seeds
+is provably the current's (`sim.replay`: the same draws give the same decisions at every tick),
+so racing it would copy the current's scores.
 """
 
 from __future__ import annotations
@@ -22,7 +26,7 @@ import numpy as np
 from sim.fsm import FSM, Variant
 from sim.trace import TraceSet
 
-NOOP, VISIBLE, INVISIBLE = "noop", "visible", "invisible"
+NOOP, VISIBLE, INVISIBLE, TWIN = "noop", "visible", "invisible", "twin"
 
 
 def visited_states(traces: TraceSet) -> set[int]:

@@ -42,7 +42,7 @@ from typing import Any
 
 import numpy as np
 
-from optimizer.evidence import INVISIBLE, NOOP, VISIBLE, classify, visited_states
+from optimizer.evidence import INVISIBLE, NOOP, TWIN, VISIBLE, classify, visited_states
 from optimizer.mutations import MIXES, OPERATORS, MutationContext, neighbourhood, random_design, transition_activity
 from optimizer.racing import paired_worse_p, race_stages
 from sim.errors import PfsmError
@@ -78,6 +78,10 @@ class SearchConfig:
     sideways: int = 3  # most consecutive sideways moves (a candidate equal to the current)
     restart_designs: int = 4  # perturbations of the best raced for a restart point (one is usually far worse)
     rebaseline: bool = True  # measure each new current on fresh seeds: its selecting seeds flatter it
+    #: read a candidate's run off the current's trace of the same seed where it provably does the same
+    #: (sim.replay): such runs cost no simulation and no budget, and a candidate that is the current on
+    #: every seed is not raced (half the elite search's runs went to those: benchmarks/search_efficiency.py)
+    replay: bool = True
     seed: int = 0
     steps: int = 2500
     robots: int = 20
@@ -198,6 +202,7 @@ class RunStore:
     def __init__(self, root: Path, mission: str, steps: int, robots: int) -> None:
         self.root, self.mission, self.steps, self.robots = root, mission, steps, robots
         self._scores: dict[tuple[str, int], float] = {}
+        self._replayed: set[tuple[str, int]] = set()  # runs read off another FSM's trace (sim.replay), not simulated
         path = root / "scores.jsonl"
         root.mkdir(parents=True, exist_ok=True)
         if path.exists():
@@ -207,6 +212,8 @@ class RunStore:
                 except json.JSONDecodeError:  # a line cut by a crash: its run is redone (or read from its .npz)
                     continue
                 self._scores[(rec["key"], rec["seed"])] = rec["score"]
+                if rec.get("replayed"):
+                    self._replayed.add((rec["key"], rec["seed"]))
         self._fh = open(path, "a")  # noqa: SIM115 (kept open for the search's lifetime)
 
     def key(self, fsm_text: str) -> str:
@@ -230,18 +237,29 @@ class RunStore:
             return None
         return TraceSet.load(path, fsm=fsm_text, mission=self.mission).run(0)
 
-    def put(self, fsm_text: str, seed: int, trace: Trace, keep_trace: bool = True) -> None:
+    def replayed(self, fsm_text: str, seed: int) -> bool:
+        return (self.key(fsm_text), seed) in self._replayed
+
+    def put(self, fsm_text: str, seed: int, trace: Trace, keep_trace: bool = True, replayed: bool = False) -> None:
+        if replayed:  # the score line first: a kill before the trace is written loses only the trace, which
+            self._append(fsm_text, seed, trace.score, replayed)  # `_Measurer.traces` simulates (identical)
         if keep_trace:
             path = self._path(fsm_text, seed)
             path.parent.mkdir(parents=True, exist_ok=True)
             tmp = path.with_suffix(".tmp")
             TraceSet.from_traces(fsm_text, self.mission, [trace]).save(tmp)
             os.replace(tmp, path)  # atomic: a crash never leaves a half-written run behind
-        self._append(fsm_text, seed, trace.score)
+        if not replayed:
+            self._append(fsm_text, seed, trace.score)
 
-    def _append(self, fsm_text: str, seed: int, score: float) -> None:
-        self._scores[(self.key(fsm_text), seed)] = score
-        self._fh.write(json.dumps({"key": self.key(fsm_text), "seed": seed, "score": score}) + "\n")
+    def _append(self, fsm_text: str, seed: int, score: float, replayed: bool = False) -> None:
+        key = self.key(fsm_text)
+        self._scores[(key, seed)] = score
+        record = {"key": key, "seed": seed, "score": score}
+        if replayed:
+            self._replayed.add((key, seed))
+            record["replayed"] = True
+        self._fh.write(json.dumps(record) + "\n")
         self._fh.flush()
 
     def prune(self, fsm_text: str) -> None:
@@ -314,7 +332,8 @@ class _Measurer:
     """Scores of FSMs on seeds: from disk when a run is there, else simulated (in one batch per call).
 
     The budget is charged once per (FSM, seed) the search asks for, whether it was simulated now or
-    taken from disk, so a resumed search counts exactly as the original did.
+    taken from disk, so a resumed search counts exactly as the original did; a run read off the
+    current FSM's trace by `replay` (here or before a resume) is not simulated and costs nothing.
     """
 
     def __init__(self, config: SearchConfig, store: RunStore, executor: Executor | None) -> None:
@@ -325,15 +344,20 @@ class _Measurer:
         self._tested: set[tuple[str, int]] = set()
 
     def scores(self, requests: Sequence[tuple[str, Sequence[int]]], *, charge: bool = True,
-               test: bool = False) -> list[np.ndarray]:
-        """The scores of each (FSM text, seeds) request; missing runs are simulated together."""
+               test: bool = False, replay: Callable[[str, int], Trace | None] | None = None) -> list[np.ndarray]:
+        """The scores of each (FSM text, seeds) request; missing runs are replayed if `replay` can, else
+        simulated together."""
         jobs = []
         for text, seeds in requests:
             for seed in seeds:
                 if self.store.score(text, seed) is None:
-                    jobs.append((text, seed))
+                    found = None if replay is None else replay(text, seed)
+                    if found is None:
+                        jobs.append((text, seed))
+                    else:
+                        self.store.put(text, seed, found, replayed=True)
                 account = self._tested if test else self._charged
-                if (charge or test) and (text, seed) not in account:
+                if (charge or test) and (text, seed) not in account and not self.store.replayed(text, seed):
                     account.add((text, seed))
                     if test:
                         self.test_used += 1
@@ -382,6 +406,7 @@ class _Entry:
     slot: str
     scores: np.ndarray = field(default_factory=lambda: np.zeros(0))
     dropped: bool = False
+    variant: Variant | None = None  # a neighbour of the current: its runs may be replayed (sim.replay)
 
 
 class _Search:
@@ -395,6 +420,8 @@ class _Search:
         self.m = _Measurer(config, self.store, executor)
         self.known: set[str] = set()  # every FSM measured so far (canonical text)
         self.iteration = 0
+        self._twin: tuple[FSM, dict[int, Trace]] | None = None  # the current FSM and its run of each seed
+        self._draws: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # transition draws of the current seeds
 
     def _epoch_seeds(self, epoch: int) -> list[int]:
         """The common seeds of an epoch: the next --runs children of the search's seed sequence."""
@@ -406,15 +433,40 @@ class _Search:
 
     def _measure(self, entries: list[_Entry], n: int, role: str, charge: bool = True) -> None:
         """Bring every entry to n seeds, one event per entry (in entry order: deterministic)."""
-        scores = self.m.scores([(e.text, self.seeds[:n]) for e in entries], charge=charge)
+        scores = self.m.scores([(e.text, self.seeds[:n]) for e in entries], charge=charge,
+                               replay=self._replayer(entries))
         for e, s in zip(entries, scores, strict=True):
-            new_runs = n - len(e.scores)
+            replayed = sum(self.store.replayed(e.text, seed) for seed in self.seeds[len(e.scores):n])
+            new_runs = n - len(e.scores) - replayed
             e.scores = s
             self.known.add(e.text)
             self.log.emit({"event": "measure", "iteration": self.iteration, "role": role, "fsm": e.text,
                            "label": e.label, "slot": e.slot, "scores": s.tolist(), "mean": float(s.mean()),
                            "epoch": self.epoch, "runs": n, "new_runs": new_runs if charge else 0,
-                           "budget_used": self.m.budget_used})
+                           "replayed": replayed, "budget_used": self.m.budget_used})
+
+    # -- coupled replay (sim.replay) ---------------------------------------------------------
+
+    def _draws_of(self, seed: int) -> tuple[np.ndarray, np.ndarray]:
+        if seed not in self._draws:
+            from sim.engine import transition_draws
+
+            self._draws = {s: d for s, d in self._draws.items() if s in self.seeds}  # this epoch's only
+            self._draws[seed] = transition_draws(self.c.mission, seed, self.c.steps, self.c.robots)
+        return self._draws[seed]
+
+    def _replay(self, variant: Variant, seed: int) -> Trace | None:
+        """The variant's run of `seed`, read off the current's, when it provably is that run; else None."""
+        from sim.replay import replay_variant
+
+        current, runs = self._twin
+        return replay_variant(runs[seed], current, variant, self._draws_of(seed)) if seed in runs else None
+
+    def _replayer(self, entries: list[_Entry]) -> Callable[[str, int], Trace | None] | None:
+        variants = {e.text: e.variant for e in entries if e.variant is not None}
+        if not self.c.replay or self._twin is None or not variants:
+            return None
+        return lambda text, seed: self._replay(variants[text], seed) if text in variants else None
 
     def _rebaseline(self, entry: _Entry) -> np.ndarray:
         """A new current, measured on the next epoch's fresh seeds (when the budget allows).
@@ -488,9 +540,12 @@ class _Search:
         info: list[dict] = []
         for v in variants:
             text = emit_fsm(v.fsm, with_id=False)
-            info.append({"fsm": text, "label": v.label,
-                         "evidence": "duplicate" if text in self.known else classify(current, v, visited)})
-        open_ = [i for i, item in enumerate(info) if item["evidence"] not in ("duplicate", NOOP)]
+            evidence = "duplicate" if text in self.known else classify(current, v, visited)
+            if evidence not in ("duplicate", NOOP) and c.replay and all(self._replay(v, seed) is not None
+                                                                        for seed in self.seeds):
+                evidence = TWIN  # the current's run on every seed: racing it would only copy its scores
+            info.append({"fsm": text, "label": v.label, "evidence": evidence})
+        open_ = [i for i, item in enumerate(info) if item["evidence"] not in ("duplicate", NOOP, TWIN)]
         if c.estimator in RANKERS:
             if c.estimator == "random":
                 order = [open_[j] for j in rng.permutation(len(open_))]
@@ -599,6 +654,7 @@ class _Search:
                 return
             self.iteration += 1
             rng = np.random.default_rng([c.seed, self.iteration])
+            self._twin = (current, {seed: traces.run(i) for i, seed in enumerate(self.seeds)})
             ctx = MutationContext(max_states=c.max_states, activity=transition_activity(traces))
             variants = neighbourhood(current, rng, c.neighbours, mix=c.mix, context=ctx)
             room = (c.budget - self.m.budget_used) // c.runs  # candidates that could all run to the end
@@ -607,7 +663,8 @@ class _Search:
             self.log.emit({"event": "neighbourhood", "iteration": self.iteration, "ranker": c.estimator,
                            "rank_by": c.rank_by, "candidates": info, "chosen": [i for i, _ in chosen],
                            "slots": [s for _, s in chosen]})
-            entries = [_Entry(variants[i].fsm, info[i]["fsm"], variants[i].label, slot) for i, slot in chosen]
+            entries = [_Entry(variants[i].fsm, info[i]["fsm"], variants[i].label, slot, variant=variants[i])
+                       for i, slot in chosen]
             survivors = self._race(entries, "candidate", scores) if entries else []
             winner = max(survivors, key=lambda e: e.scores.mean(), default=None)  # first of equals
             # the winner is the best of several noisy means: with accept_alpha < 1 it must also pass a
@@ -618,7 +675,7 @@ class _Search:
             move = improved or (level and sideways < c.sideways)
             if winner is None:
                 why = (f"all {len(entries)} raced candidates dropped" if entries else
-                       "no candidate to race: every neighbour a duplicate or a no-op")
+                       "no candidate to race: every neighbour a duplicate, a no-op or the current on every seed")
             else:
                 diff = winner.scores.mean() - scores.mean()
                 why = (f"paired improvement {diff:+.4g} over {c.runs} seeds" if improved else

@@ -18,7 +18,7 @@ from sim import sensors as S
 from sim._kernels import sense
 from sim.behaviours import Controller
 from sim.errors import MissionError
-from sim.fsm import FSM, emit_fsm, parse_fsm
+from sim.fsm import FSM, MAX_TRANSITIONS, emit_fsm, parse_fsm
 from sim.missions import Mission, get_mission
 from sim.missions.base import Arena, Disc
 from sim.physics import PhysicsWorld
@@ -41,6 +41,11 @@ class RunResult:
     reward: npt.NDArray[np.float64]  # (T,)
     credit: npt.NDArray[np.float64]  # (R, T)
     trace: Trace
+
+
+def sensing_draws(robots: int) -> int:
+    """U(0, 1) draws of tick steps 3-4: sensor noise (R * 19), message loss (R * R), exploration turns (R)."""
+    return robots * 19 + robots * robots + robots
 
 
 def initial_poses(rng: np.random.Generator, robots: int, walls: S.WallSet,
@@ -124,7 +129,7 @@ class Simulation:
         self._gclass = self._ints[:, 0]
         self._nb = self._ints[:, 1]
         self.wheels = np.zeros((robots, 2))  # the commands chosen in the previous step
-        self._draws = robots * 19 + robots * robots + robots
+        self._draws = sensing_draws(robots)
         self.t = 0
 
     def tick(self) -> tuple:
@@ -231,6 +236,28 @@ def simulate(fsm: FSM | str, mission: str | Mission, seed: int, *, steps: int = 
         return sim.run(steps, record_poses=record_poses, seed=int(seed))
     finally:
         sim.world.close()
+
+
+def transition_draws(mission: str | Mission, seed: int, steps: int, robots: int = DEFAULT_ROBOTS
+                     ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+    """The two (steps, robots, MAX_TRANSITIONS) U(0, 1) blocks `sample_transitions` draws in a run of `seed`.
+
+    Regenerated from the seed without simulating: the stream's order (placement, then per tick
+    wheel noise, sensing draws and the two blocks, as `Simulation` draws them) does not depend on
+    the FSM, as long as it has a transition (one without any draws no blocks). `sim.replay`
+    uses them to replay a variant's decisions on the current FSM's trace.
+    """
+    rng = np.random.default_rng(seed)
+    initial_poses(rng, robots, S.WallSet.from_walls(get_mission(mission).arena.walls))
+    n = sensing_draws(robots)
+    success = np.empty((steps, robots, MAX_TRANSITIONS))
+    keys = np.empty((steps, robots, MAX_TRANSITIONS))
+    for t in range(steps):
+        rng.standard_normal((robots, 2))
+        rng.random(n)
+        rng.random(out=success[t])
+        rng.random(out=keys[t])
+    return success, keys
 
 
 def canonical_fsm(fsm: FSM | str) -> str:

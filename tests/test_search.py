@@ -15,8 +15,18 @@ import numpy as np
 import pytest
 
 from optimizer.racing import paired_worse_p, race_stages
-from optimizer.search import TEST_MASTER, EventLog, SearchConfig, _Entry, _Search, fresh_seeds, read_config, search
-from sim import derive_seeds
+from optimizer.search import (
+    TEST_MASTER,
+    EventLog,
+    RunStore,
+    SearchConfig,
+    _Entry,
+    _Search,
+    fresh_seeds,
+    read_config,
+    search,
+)
+from sim import SimJob, derive_seeds, run_job
 from sim.errors import PfsmError
 from sim.fsm import parse_fsm
 
@@ -58,9 +68,13 @@ def test_budget_is_exact_with_racing_and_acceptance_needs_every_seed(tmp_path):
     assert len(epochs) > 1  # the population winner and every improvement were measured again on fresh seeds
     search_seeds = {seed for seeds in epochs.values() for seed in seeds}
     measured = {(e["fsm"], seed) for e in log if e["event"] == "measure" for seed in epochs[e["epoch"]][: e["runs"]]}
-    simulated = [r for r in score_lines(tmp_path) if r["seed"] in search_seeds]
+    lines = [r for r in score_lines(tmp_path) if r["seed"] in search_seeds]
+    simulated = [r for r in lines if not r.get("replayed")]
+    replayed = len(lines) - len(simulated)  # read off the current's traces (sim.replay): free
+    assert replayed == sum(e["replayed"] for e in log if e["event"] == "measure")
     # every run charged is a run simulated once, and the budget counts exactly those
-    assert result.budget_used == len(measured) == len(simulated) == len({(r["key"], r["seed"]) for r in simulated})
+    assert result.budget_used == len(measured) - replayed == len(simulated) == len({(r["key"], r["seed"])
+                                                                                   for r in simulated})
     assert config.budget - config.runs < result.budget_used <= config.budget
     assert any(e["event"] == "drop" for e in log)  # racing dropped someone: the budget bought more candidates
     assert all(e["runs"] < config.runs for e in log if e["event"] == "drop")
@@ -95,7 +109,7 @@ def test_racing_drops_a_candidate_worse_on_every_seed_early(tmp_path):
         def budget_used(self):
             return len(self.runs)
 
-        def scores(self, requests, charge=True):
+        def scores(self, requests, charge=True, replay=None):
             self.runs |= {(text, seed) for text, seeds in requests for seed in seeds}
             return [truth[text][: len(seeds)] for text, seeds in requests]
 
@@ -120,6 +134,27 @@ def test_no_op_and_duplicate_candidates_are_never_simulated(tmp_path):
     raced = [(e["iteration"], e["fsm"]) for e in log if e["event"] == "measure" and e["runs"] == 2]
     assert raced and not skipped & set(raced)  # never simulated in the iteration that found it a no-op
     assert len({fsm for _, fsm in raced}) == len(raced)  # no FSM raced twice
+
+
+def test_replayed_runs_are_the_simulated_ones_and_twins_are_never_raced(tmp_path):
+    config = SearchConfig(**{**SMALL, "budget": 80, "neighbours": 12, "initial": NOOP_RICH})
+    search(config, tmp_path)
+    log = events(tmp_path)
+    store = RunStore(tmp_path, config.mission, config.steps, config.robots)
+    text_of = {store.key(e["fsm"]): e["fsm"] for e in log if e["event"] == "measure"}
+    replayed = [r for r in score_lines(tmp_path) if r.get("replayed")]
+    assert replayed  # candidates the current's traces answered for on some seeds
+    for r in replayed:  # each is the run the simulator gives
+        run = run_job(SimJob(text_of[r["key"]], config.mission, r["seed"], config.steps, config.robots))
+        assert run.score == r["score"]
+        kept = store.trace(text_of[r["key"]], r["seed"])
+        if kept is not None:
+            assert np.array_equal(kept.state, run.state) and np.array_equal(kept.fired, run.fired)
+    store.close()
+    twins = {(e["iteration"], c["fsm"]) for e in log if e["event"] == "neighbourhood" for c in e["candidates"]
+             if c["evidence"] == "twin"}
+    raced = {(e["iteration"], e["fsm"]) for e in log if e["event"] == "measure" and e["role"] == "candidate"}
+    assert twins and not twins & raced
 
 
 def test_test_seeds_never_overlap_search_seeds(tmp_path):
@@ -184,7 +219,8 @@ def test_baseline_rankers(tmp_path, ranker):
     log = events(tmp_path)
     hood = next(e for e in log if e["event"] == "neighbourhood")
     if ranker == "all":  # every open candidate of the neighbourhood is raced
-        assert len(hood["chosen"]) == sum(c["evidence"] not in ("noop", "duplicate") for c in hood["candidates"])
+        assert len(hood["chosen"]) == sum(c["evidence"] not in ("noop", "duplicate", "twin")
+                                          for c in hood["candidates"])
     if ranker == "oracle":  # everything measured off budget, ranked by the truth
         assert all("truth" in hood["candidates"][i] for i in hood["chosen"])
     assert result.budget_used <= config.budget
@@ -305,16 +341,22 @@ def test_slots_rank_visible_candidates_by_rank_by_and_keep_a_share_for_the_invis
                              "rank_by": rank_by})
     search(config, tmp_path)
     log = events(tmp_path)
-    hoods = [e for e in log if e["event"] == "neighbourhood"]
+    hoods, used = [], 0
+    for e in log:  # each neighbourhood with the slots the budget left (candidates that could run to the end)
+        if e["event"] == "neighbourhood":
+            hoods.append((e, min(config.top_k, (config.budget - used) // config.runs)))
+        used = e.get("budget_used", used)
     assert hoods
-    for e in hoods:
+    for e, k in hoods:
         cands, chosen, slots = e["candidates"], e["chosen"], e["slots"]
         visible = [i for i, c in enumerate(cands) if c["evidence"] == "visible"]
         blind = [i for i, c in enumerate(cands) if c["evidence"] in ("invisible", "flat")]
         n_vis, n_blind = slots.count("visible"), slots.count("invisible")
-        assert n_vis + n_blind == len(chosen) <= config.top_k
-        # the invisible pool gets its share unless it is empty; more only when the visible pool ran out
-        assert n_blind == min(1, len(blind)) or (n_vis == len(visible) and n_blind <= len(blind))
+        assert n_vis + n_blind == len(chosen) <= k
+        # the invisible pool gets its share unless it is empty (or the estimator would lose its last slot);
+        # more only when the visible pool ran out
+        share = min(1, len(blind), k - 1 if visible else k)
+        assert n_blind == share or (n_vis == len(visible) and n_blind <= len(blind))
         raced = [i for i, slot in zip(chosen, slots, strict=True) if slot == "visible"]
         by_key = sorted(visible, key=lambda i: (-cands[i][key], -cands[i]["delta"], i))
         assert raced == by_key[:n_vis]

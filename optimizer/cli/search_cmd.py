@@ -99,6 +99,9 @@ def search_command(
                                                  "a restart point.")] = _D["restart_designs"],
     rebaseline: Annotated[bool, typer.Option(help="Measure each new current again on fresh seeds (its selecting "
                                              "seeds flatter it).")] = _D["rebaseline"],
+    replay: Annotated[bool, typer.Option(help="Read a candidate's run off the current's trace where it provably "
+                                         "makes the same decisions (no simulation, no budget); a candidate "
+                                         "that is the current on every seed is not raced.")] = _D["replay"],
     test_runs: Annotated[int, typer.Option("--test-runs", help="Fresh seeds for the final score of the start and "
                                            "the best (not in the budget); 0: none.")] = _D["test_runs"],
     seed: Annotated[int, typer.Option(help="Master seed: same seed, same search.")] = _D["seed"],

@@ -1,0 +1,99 @@
+"""Coupled replay (sim.replay): a variant's run read off the current's trace is the simulated run, bit for bit."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+import sim.behaviours
+from optimizer.mutations import MutationContext, neighbourhood
+from sim import simulate
+from sim.engine import transition_draws
+from sim.fsm import Condition, Transition, Variant, parse_fsm
+from sim.replay import replay_variant
+from tests.strategies import fsms
+
+ELITE_947 = ("--nstates 3 --s0 0 --rwm0 15 --n0 4 --n0x0 1 --c0x0 4 --p0x0 9 --w0x0 3.03 --n0x1 1 --c0x1 3 "
+             "--p0x1 1 --w0x1 3.88 --n0x2 1 --c0x2 5 --p0x2 0.65 --n0x3 1 --c0x3 2 --p0x3 0.13 --s1 1 --n1 1 "
+             "--n1x0 1 --c1x0 4 --p1x0 6 --w1x0 2.09 --s2 0 --rwm2 53 --n2 4 --n2x0 0 --c2x0 0 --p2x0 0.35 "
+             "--n2x1 0 --c2x1 1 --p2x1 0.82 --n2x2 1 --c2x2 3 --p2x2 6 --w2x2 5.73 --n2x3 0 --c2x3 2 --p2x3 0.42")
+FIELDS = ("state", "next_state", "checked", "fired", "neighbours", "ground", "objective", "reward", "credit")
+
+
+def assert_same_run(replayed, simulated):
+    assert replayed.score == simulated.score
+    for name in FIELDS:
+        a, b = getattr(replayed, name), getattr(simulated, name)
+        assert a.dtype == b.dtype and np.array_equal(a, b), name
+
+
+def test_transition_draws_are_the_draws_the_simulator_uses(monkeypatch):
+    seen = []
+    original = sim.behaviours.sample_transitions
+
+    def recording(cond, targets, state, neighbours, ground, rng):
+        saved = rng.bit_generator.state
+        seen.append((rng.random((len(state), cond.shape[-1])),
+                     rng.random((len(state), cond.shape[-1]))))
+        rng.bit_generator.state = saved  # the run goes on exactly as it would have
+        return original(cond, targets, state, neighbours, ground, rng)
+
+    monkeypatch.setattr(sim.behaviours, "sample_transitions", recording)
+    for mission, robots in (("foraging", 20), ("shelter", 7)):
+        seen.clear()
+        simulate(ELITE_947, mission, 11, steps=50, robots=robots)
+        success, keys = transition_draws(mission, 11, 50, robots)
+        assert len(seen) == 50
+        assert np.array_equal(np.stack([s for s, _ in seen]), success)
+        assert np.array_equal(np.stack([k for _, k in seen]), keys)
+
+
+@pytest.mark.parametrize("seed", [3, 4])
+def test_every_replayed_neighbour_of_an_elite_is_its_simulated_run(seed):
+    current = parse_fsm(ELITE_947)
+    steps = 300
+    trace = simulate(current, "foraging", seed, steps=steps).trace
+    draws = transition_draws("foraging", seed, steps)
+    variants = neighbourhood(current, np.random.default_rng(seed), 40, context=MutationContext(max_states=4))
+    replayed = [(v, r) for v in variants if (r := replay_variant(trace, current, v, draws)) is not None]
+    assert 5 <= len(replayed) < len(variants)  # the check is neither vacuous nor trivially "simulate"
+    for v, r in replayed:
+        assert_same_run(r, simulate(v.fsm, "foraging", seed, steps=steps).trace)
+
+
+def _with_transition(fsm, state, transition):
+    states = list(fsm.states)
+    states[state] = dataclasses.replace(states[state], transitions=(*states[state].transitions, transition))
+    return Variant.same_states(dataclasses.replace(fsm, states=tuple(states)))
+
+
+def test_known_answers():
+    current = parse_fsm("--nstates 2 --s0 0 --rwm0 5 --n0 1 --n0x0 0 --c0x0 5 --p0x0 0.05 --s1 1 --n1 1 "
+                        "--n1x0 0 --c1x0 5 --p1x0 0.1")
+    steps = 200
+    trace = simulate(current, "foraging", 5, steps=steps).trace
+    draws = transition_draws("foraging", 5, steps)
+    never = _with_transition(current, 1, Transition(target=0, condition=Condition.FIXED_PROBABILITY, p=0.0))
+    always = _with_transition(current, 0, Transition(target=1, condition=Condition.FIXED_PROBABILITY, p=1.0))
+    assert_same_run(replay_variant(trace, current, never, draws), simulate(never.fsm, "foraging", 5, steps=steps).trace)
+    assert replay_variant(trace, current, always, draws) is None  # the first checked tick already differs
+    moved = dataclasses.replace(current, states=(dataclasses.replace(current.states[0], param=9.0),
+                                                 current.states[1]))
+    assert replay_variant(trace, current, Variant.same_states(moved), draws) is None  # a visited state acts anew
+    assert replay_variant(trace, current, Variant.same_states(current), draws) is not None
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(fsm=fsms(), seed=st.integers(0, 2**32 - 1), pick=st.integers(0, 2**32 - 1))
+def test_a_replay_is_never_wrong(fsm, seed, pick):
+    steps, robots = 80, 6
+    trace = simulate(fsm, "aggregation", seed, steps=steps, robots=robots).trace
+    draws = transition_draws("aggregation", seed, steps, robots)
+    for v in neighbourhood(fsm, np.random.default_rng(pick), 6, context=MutationContext(max_states=4)):
+        r = replay_variant(trace, fsm, v, draws)
+        if r is not None:
+            assert_same_run(r, simulate(v.fsm, "aggregation", seed, steps=steps, robots=robots).trace)
