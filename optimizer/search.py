@@ -93,6 +93,9 @@ class SearchConfig:
     progress: str = "fresh"
     restart: bool = True  # after `patience` failures, restart from a perturbed best instead of stopping
     initial: str | None = None  # AutoMoDe string; None: the winner of a race among random designs
+    #: the best currents by fresh-seed mean (and the start) measured again at the end on 2 x --runs new
+    #: seeds, the best of them returned: the best fresh mean of many currents flatters it (0: no final)
+    finalists: int = 0
     test_runs: int = 30  # fresh seeds for the final score of the start and the best FSM (0: none)
 
     def __post_init__(self) -> None:
@@ -100,7 +103,7 @@ class SearchConfig:
                      "restart_designs"):
             if getattr(self, name) < 1:
                 raise PfsmError(f"--{name.replace('_', '-')} must be at least 1, got {getattr(self, name)}")
-        for name in ("patience", "invisible_slots", "race_first", "sideways", "test_runs"):
+        for name in ("patience", "invisible_slots", "race_first", "sideways", "test_runs", "finalists"):
             if getattr(self, name) < 0:
                 raise PfsmError(f"--{name.replace('_', '-')} must be >= 0, got {getattr(self, name)}")
         if not 0 < self.race_alpha < 1:
@@ -110,6 +113,9 @@ class SearchConfig:
         if self.budget < self.runs:
             raise PfsmError(f"--budget {self.budget} is smaller than --runs {self.runs}: "
                             "not even the initial FSM can be measured")
+        if self.budget - self.final_reserve < self.runs:
+            raise PfsmError(f"--budget {self.budget} leaves less than --runs {self.runs} once --finalists "
+                            f"{self.finalists} take their {self.final_reserve} runs")
         if self.progress not in PROGRESS:
             raise PfsmError(f"--progress must be one of {', '.join(PROGRESS)}, got {self.progress!r}")
         if self.rank_by not in RANK_BY:
@@ -128,6 +134,16 @@ class SearchConfig:
             _check_estimator("--estimator", self.estimator, self.estimator_options)
         elif self.estimator_options:
             raise PfsmError(f"ranker {self.estimator!r} takes no estimator options")
+
+    @property
+    def final_reserve(self) -> int:
+        """Runs kept back for the finalists: each of them and the start on 2 x --runs seeds."""
+        return (self.finalists + 1) * 2 * self.runs if self.finalists else 0
+
+    @property
+    def loop_budget(self) -> int:
+        """The runs the loop may spend before the finalists."""
+        return self.budget - self.final_reserve
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -475,7 +491,7 @@ class _Search:
         mean, candidates as good as it would all lose and the search would stall on lucky seeds.
         """
         c = self.c
-        if not c.rebaseline or self.m.budget_used + c.runs > c.budget:
+        if not c.rebaseline or self.m.budget_used + c.runs > c.loop_budget:
             return entry.scores
         self.epoch += 1
         self.seeds = self._epoch_seeds(self.epoch)
@@ -610,7 +626,7 @@ class _Search:
 
         At most as many as could all run to the end of the race within the budget.
         """
-        size = max(1, min(size, (self.c.budget - self.m.budget_used) // self.c.runs))
+        size = max(1, min(size, (self.c.loop_budget - self.m.budget_used) // self.c.runs))
         entries: dict[str, _Entry] = {}
         for _ in range(tries * size):
             if len(entries) == size:
@@ -636,8 +652,11 @@ class _Search:
         try:
             current, scores = self._start()
             self.start = self.best = (current, scores)
+            self.currents = {}
+            self._record_current(current, scores)
             self._loop(current, scores)
             reason = self.reason
+            self._final()
         except _Paused:
             reason = "time limit"
         return self._finish(reason)
@@ -649,7 +668,7 @@ class _Search:
         climb_best = float(scores.mean())  # the best fresh-seed mean of this climb (since the start or a restart)
         while True:
             self._check_time()
-            if self.m.budget_used + c.runs > c.budget:
+            if self.m.budget_used + c.runs > c.loop_budget:
                 self.reason = "budget"
                 return
             self.iteration += 1
@@ -657,7 +676,7 @@ class _Search:
             self._twin = (current, {seed: traces.run(i) for i, seed in enumerate(self.seeds)})
             ctx = MutationContext(max_states=c.max_states, activity=transition_activity(traces))
             variants = neighbourhood(current, rng, c.neighbours, mix=c.mix, context=ctx)
-            room = (c.budget - self.m.budget_used) // c.runs  # candidates that could all run to the end
+            room = (c.loop_budget - self.m.budget_used) // c.runs  # candidates that could all run to the end
             k = room if c.estimator == "all" else min(c.top_k, room)
             info, chosen = self._select(current, traces, variants, rng, k)
             self.log.emit({"event": "neighbourhood", "iteration": self.iteration, "ranker": c.estimator,
@@ -704,6 +723,7 @@ class _Search:
                 sideways = 0 if improved else sideways + 1
                 if scores.mean() > self.best[1].mean():
                     self.best = (current, scores)
+                self._record_current(current, scores)
             # On a plateau, race winners beat the current by luck and are accepted; their fresh-seed means
             # (the rebaseline) do not rise. Counting those as progress kept the search on a plateau for
             # most of its budget (benchmarks/search_efficiency.py, full scale), so "fresh" counts a climb
@@ -715,14 +735,48 @@ class _Search:
                 if not c.restart:
                     self.reason = f"no progress in {c.patience} iterations"
                     return
-                if self.m.budget_used + c.runs > c.budget:
+                if self.m.budget_used + c.runs > c.loop_budget:
                     self.reason = "budget"
                     return
                 self.store.prune(emit_fsm(current, with_id=False))
                 current, scores = self._restart()
+                self._record_current(current, scores)
                 traces = self.m.traces(emit_fsm(current, with_id=False), self.seeds)
                 stale = sideways = 0
                 climb_best = float(scores.mean())
+
+    def _record_current(self, fsm: FSM, scores: np.ndarray) -> None:
+        """Keep every FSM that became the current, with its best mean as a current (for `_final`)."""
+        text = emit_fsm(fsm, with_id=False)
+        mean = float(scores.mean())
+        if text not in self.currents or mean > self.currents[text][1]:
+            self.currents[text] = (fsm, mean)
+
+    def _final(self) -> None:
+        """Measure the `--finalists` best currents and the start on 2 x --runs new seeds; keep the best there.
+
+        The best of many currents' fresh-seed means is the luckiest of them: from elite 947 the
+        search's best (by that mean) tested below the start in 4 of 5 searches of the second full
+        benchmark. New seeds, the same for every finalist, choose among the few best again.
+        """
+        c = self.c
+        if not c.finalists or len(self.currents) < 2:
+            return
+        start = emit_fsm(self.start[0], with_id=False)
+        ranked = sorted(self.currents, key=lambda t: -self.currents[t][1])[:c.finalists]
+        names = ranked + [start] * (start not in ranked)
+        self.epoch += 2
+        self.seeds = self._epoch_seeds(self.epoch - 1) + self._epoch_seeds(self.epoch)
+        self.used_seeds |= set(self.seeds)
+        entries = [_Entry(self.currents[t][0], t, "start" if t == start else f"finalist {i}", "finalist")
+                   for i, t in enumerate(names)]
+        self._measure(entries, len(self.seeds), "finalist")
+        winner = max(entries, key=lambda e: e.scores.mean())  # first of equals: the best by its earlier mean
+        self.best = (winner.fsm, winner.scores)
+        self.log.emit({"event": "finalists", "seeds": self.seeds, "fsms": names,
+                       "earlier_means": [self.currents[t][1] for t in names],
+                       "means": [float(e.scores.mean()) for e in entries], "fsm": winner.text,
+                       "mean": float(winner.scores.mean()), "budget_used": self.m.budget_used})
 
     def _restart(self) -> tuple[FSM, np.ndarray]:
         """Race `--restart-designs` perturbations of the best FSM (3 random mutations each); go on from the winner.

@@ -157,6 +157,27 @@ def test_replayed_runs_are_the_simulated_ones_and_twins_are_never_raced(tmp_path
     assert twins and not twins & raced
 
 
+def test_finalists_choose_the_best_on_new_seeds_within_the_budget(tmp_path):
+    config = SearchConfig(**{**SMALL, "budget": 100, "runs": 3, "finalists": 2, "patience": 2})
+    result = search(config, tmp_path)
+    log = events(tmp_path)
+    final = next(e for e in log if e["event"] == "finalists")
+    start = next(e["fsm"] for e in log if e["event"] == "population")
+    assert start in final["fsms"] and 2 <= len(final["fsms"]) <= 3 and len(final["seeds"]) == 2 * config.runs
+    earlier = {seed for e in log if e["event"] in ("start", "baseline") for seed in e["seeds"]}
+    assert not earlier & set(final["seeds"]) and not set(fresh_seeds(config.test_runs)) & set(final["seeds"])
+    measured = {e["fsm"]: e["scores"] for e in log if e["event"] == "measure" and e["role"] == "finalist"}
+    assert set(measured) == set(final["fsms"]) and all(len(s) == 2 * config.runs for s in measured.values())
+    best = max(final["fsms"], key=lambda t: np.mean(measured[t]))  # first of equals, as the search keeps it
+    assert final["fsm"] == best and result.best_mean == pytest.approx(np.mean(measured[best]))
+    assert parse_fsm(result.best_fsm) == parse_fsm(best)
+    loop_end = max(e.get("budget_used", 0) for e in log if e.get("role") != "finalist" and e["event"] != "finalists"
+                   and e["event"] not in ("test", "end"))
+    assert loop_end <= config.budget - config.final_reserve < result.budget_used <= config.budget
+    with pytest.raises(PfsmError, match="finalists"):
+        SearchConfig(**{**SMALL, "budget": 40, "runs": 4, "finalists": 4})
+
+
 def test_test_seeds_never_overlap_search_seeds(tmp_path):
     test = set(fresh_seeds(30))
     assert len(test) == 30
@@ -242,7 +263,8 @@ def _wait_for_a_race(out: Path, proc: subprocess.Popen, timeout: float = 300) ->
 
 def test_resume_after_a_sigkill_mid_race_gives_the_same_result_and_log(tmp_path):
     args = ["search", "--mission", "aggregation", "--budget", "40", "--top-k", "2", "--neighbours", "6", "--runs",
-            "4", "--steps", "60", "--robots", "6", "--seed", "11", "--population", "4", "--test-runs", "3", "--json"]
+            "4", "--steps", "60", "--robots", "6", "--seed", "11", "--population", "4", "--test-runs", "3",
+            "--finalists", "1", "--json"]
     whole = subprocess.run([*PFSM, *args, "--out", str(tmp_path / "whole")], capture_output=True, text=True)
     assert whole.returncode == 0, whole.stderr
     expected = json.loads(whole.stdout)
@@ -264,6 +286,7 @@ def test_resume_after_a_sigkill_mid_race_gives_the_same_result_and_log(tmp_path)
     assert got["argos_command"].startswith(argos)
     assert parse_fsm(got["argos_command"]).states == parse_fsm(got["best_fsm"]).states
     assert events(out) == events(tmp_path / "whole")  # the log reads as if nothing happened
+    assert any(e["event"] == "finalists" for e in events(out))
 
 
 def test_ctrl_c_stops_cleanly_with_a_resume_hint(tmp_path):

@@ -17,9 +17,9 @@ def canonical(text: str) -> str:
     return emit_fsm(parse_fsm(text), with_id=False)
 
 
-@pytest.mark.parametrize("seed", [5, 6, 7])
-def test_the_curve_ends_on_the_fsm_the_search_returns(tmp_path, seed):
-    result = search(SearchConfig(**TINY, budget=160, seed=seed), tmp_path)
+@pytest.mark.parametrize(("seed", "finalists"), [(5, 0), (6, 0), (7, 0), (5, 2)])
+def test_the_curve_ends_on_the_fsm_the_search_returns(tmp_path, seed, finalists):
+    result = search(SearchConfig(**TINY, budget=160, seed=seed, finalists=finalists), tmp_path)
     points = search_trajectory(tmp_path)
     assert canonical(points[-1][1]) == canonical(result.best_fsm)
     assert canonical(points[0][1]) == canonical(result.start_fsm)

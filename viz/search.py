@@ -333,6 +333,15 @@ class SearchRecorder:
                   f"restart from {point} (measured {event['mean']:.6g})", "WARN")
         self._set_current(event["fsm"], float(event["mean"]), f"it {self.iteration}: restart", may_be_best=False)
 
+    def _on_finalists(self, event: dict[str, Any]) -> None:
+        self.budget_used = event["budget_used"]
+        means = ", ".join(f"{m:.4g} (was {e:.4g})" for m, e in zip(event["means"], event["earlier_means"],
+                                                                    strict=True))
+        self._log(f"finalists, the best currents and the start, on {len(event['seeds'])} new seeds: {means}; "
+                  f"the best there is returned ({event['mean']:.6g})")
+        self.best_mean = float(event["mean"])  # the finalists' seeds decide, even below the earlier best mean
+        self._scores()
+
     def _on_test(self, event: dict[str, Any]) -> None:
         self.tests[event["which"]] = float(event["mean"])
         self._log(f"test: the {event['which']} FSM scores {event['mean']:.6g} on {len(event['scores'])} fresh seeds")

@@ -102,6 +102,9 @@ def search_command(
     replay: Annotated[bool, typer.Option(help="Read a candidate's run off the current's trace where it provably "
                                          "makes the same decisions (no simulation, no budget); a candidate "
                                          "that is the current on every seed is not raced.")] = _D["replay"],
+    finalists: Annotated[int, typer.Option(help="At the end, measure this many of the best currents and the "
+                                           "start on 2 x --runs new seeds and return the best there (0: the "
+                                           "best fresh-seed mean).")] = _D["finalists"],
     test_runs: Annotated[int, typer.Option("--test-runs", help="Fresh seeds for the final score of the start and "
                                            "the best (not in the budget); 0: none.")] = _D["test_runs"],
     seed: Annotated[int, typer.Option(help="Master seed: same seed, same search.")] = _D["seed"],
