@@ -34,7 +34,7 @@ def read_search(path: Path) -> tuple[list[dict], list[dict], dict[str, dict[str,
     per slot the candidates raced and the runs they cost)."""
     raced: list[dict] = []
     accepted: list[dict] = []
-    slots: dict[str, dict[str, float]] = defaultdict(lambda: {"raced": 0, "runs": 0})
+    slots: dict[str, dict[str, float]] = defaultdict(lambda: {"raced": 0, "runs": 0, "replayed": 0})
     current: list[float] | None = None
     last: dict[str, list[float]] = {}
     chosen: dict[str, tuple[str, dict]] = {}
@@ -50,6 +50,7 @@ def read_search(path: Path) -> tuple[list[dict], list[dict], dict[str, dict[str,
             if e["role"] == "candidate":
                 first_stage = e["runs"] if first_stage is None else first_stage
                 slots[e["slot"]]["runs"] += e["new_runs"]
+                slots[e["slot"]]["replayed"] += e.get("replayed", 0)  # read off the current's traces: free
                 slots[e["slot"]]["raced"] += e["runs"] == first_stage
             if e["role"] == "candidate" and e["fsm"] in chosen and e["runs"] == first_stage:
                 slot, cand = chosen.pop(e["fsm"])
@@ -135,10 +136,11 @@ def main() -> None:
         lines.append(f"{scenario:20s} {op:24s} n={len(rows):3d} selected {sel:+9.3f}  fresh {fresh.mean():+9.3f}  "
                      f"fresh > 0: {np.mean(fresh > 0):.0%}")
     lines.append("\n# 3. by slot, per arm (visible: ranked by the estimator; invisible: the invisible share; random, "
-                 "all: baseline rankers): candidates raced, runs they cost, improvements accepted, and the fresh "
-                 "gain those bought per 100 runs of the slot")
+                 "all: baseline rankers): candidates raced, runs they cost (and runs replayed for free, sim.replay), "
+                 "improvements accepted, and the fresh gain those bought per 100 runs of the slot")
     for scenario, arm, slot, s in slot_rows:
-        lines.append(f"{scenario:20s} {arm:11s} {slot:10s} raced {s['raced']:5d} runs {s['runs']:6d} accepted "
+        lines.append(f"{scenario:20s} {arm:11s} {slot:10s} raced {s['raced']:5d} runs {s['runs']:6d} "
+                     f"(+{s['replayed']:4d} replayed) accepted "
                      f"{s['accepted']:4d} fresh gain per 100 runs {100 * s['gain'] / max(s['runs'], 1):+10.3f}")
     text = "\n".join(lines) + "\n"
     print(text)

@@ -13,7 +13,8 @@ Arms (--scale full: 2500 steps, 20 robots, --runs 10):
     foraging-random:  from random starts, 5 search seeds, budget 2000: default, random, irace
     foraging-elite:   from elite 947, 5 seeds, budget 1000: default, random, dwis (plain top-k by
                       the point estimate, no invisible share), all, strict (accept only
-                      race winners a one-sided paired t-test backs at 0.05), finalists (--finalists 2)
+                      race winners a one-sided paired t-test backs at 0.05), finalists (--finalists 2),
+                      copies (--drop-copies)
     aggregation, shelter: from random starts, 3 seeds, budget 1000: default, random, irace
     <arm>-v2: the same arm without coupled replay (see V2_LOOP), the second full run
     <arm>-v1: the same arm with the loop of the first full run (see V1_LOOP; kept in the
@@ -61,6 +62,7 @@ RANKER_OPTIONS: dict[str, dict[str, Any]] = {  # arm name -> SearchConfig option
     "all": {"estimator": "all", "invisible_slots": 3},
     "strict": {"accept_alpha": 0.05},  # the default, counting only race winners a paired t-test backs
     "finalists": {"finalists": 2},  # the default, choosing its best among 2 + the start on 20 new seeds
+    "copies": {"drop_copies": True},  # the default, dropping a candidate whose runs are the current's, bit for bit
 }
 # The loop of the first full run (up to commit bd1344d): visible candidates ranked by expected
 # gain, any accepted improvement reset --patience, restarts from one perturbation. Its arms are kept as
@@ -97,7 +99,8 @@ SCALES = {
     "full": Scale(2500, 20, 10, 30, (
         Scenario("foraging-random", "foraging", 2000, 5, ("default", "random", "irace", "default-v2", "random-v2")),
         Scenario("foraging-elite", "foraging", 1000, 5, ("default", "random", "dwis", "all", "strict", "finalists",
-                                                         "default-v2", "random-v2", "dwis-v2", "all-v2"), ELITE_947),
+                                                         "copies", "default-v2", "random-v2", "dwis-v2", "all-v2"),
+                 ELITE_947),
         Scenario("aggregation-random", "aggregation", 1000, 3, ("default", "random", "irace", "default-v2",
                                                                 "random-v2")),
         Scenario("shelter-random", "shelter", 1000, 3, ("default", "random", "irace", "default-v2", "random-v2")),

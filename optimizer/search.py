@@ -82,6 +82,10 @@ class SearchConfig:
     #: (sim.replay): such runs cost no simulation and no budget, and a candidate that is the current on
     #: every seed is not raced (half the elite search's runs went to those: benchmarks/search_efficiency.py)
     replay: bool = True
+    #: drop a raced candidate once its runs on every seed so far are the current's, bit for bit: a change that
+    #: did not act there (an exploration walk length that never mattered) would only be raced on to a tie
+    #: (off by default while benchmarks/search_efficiency.py compares it)
+    drop_copies: bool = False
     seed: int = 0
     steps: int = 2500
     robots: int = 20
@@ -478,6 +482,23 @@ class _Search:
         current, runs = self._twin
         return replay_variant(runs[seed], current, variant, self._draws_of(seed)) if seed in runs else None
 
+    def _is_copy(self, e: _Entry, n: int) -> bool:
+        """Whether the candidate's runs on the first n seeds are the current's (states relabelled), bit for bit."""
+        if e.variant is None or self._twin is None:
+            return False
+        runs = self._twin[1]
+        relabel = np.array([-1 if t is None else t for t in e.variant.state_map])
+        for seed in self.seeds[:n]:
+            mine, theirs = self.store.trace(e.text, seed), runs.get(seed)
+            if mine is None or theirs is None or mine.score != theirs.score:
+                return False
+            same = [(mine.state, relabel[theirs.state]), (mine.next_state, relabel[theirs.next_state]),
+                    (mine.neighbours, theirs.neighbours), (mine.ground, theirs.ground),
+                    (mine.objective, theirs.objective)]
+            if not all(np.array_equal(a, b) for a, b in same):
+                return False
+        return True
+
     def _replayer(self, entries: list[_Entry]) -> Callable[[str, int], Trace | None] | None:
         variants = {e.text: e.variant for e in entries if e.variant is not None}
         if not self.c.replay or self._twin is None or not variants:
@@ -531,6 +552,11 @@ class _Search:
                 alive = [e for e in alive if not e.dropped]
                 ref_of = {id(e): leader.scores for e in alive if e is not leader}
             else:
+                if c.drop_copies:
+                    for e in alive:
+                        if self._is_copy(e, n):
+                            self._drop(e, n, 1.0, "its runs on every seed so far are the current's, bit for bit")
+                    alive = [e for e in alive if not e.dropped]
                 ref_of = {id(e): reference[:n] for e in alive}
             for e in alive:
                 if id(e) in ref_of:

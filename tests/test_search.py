@@ -178,6 +178,35 @@ def test_finalists_choose_the_best_on_new_seeds_within_the_budget(tmp_path):
         SearchConfig(**{**SMALL, "budget": 40, "runs": 4, "finalists": 4})
 
 
+# State 0 explores for one checked tick and always leaves: its walk length never acts.
+BRIEF_EXPLORATION = ("--nstates 2 --s0 0 --rwm0 20 --n0 1 --n0x0 0 --c0x0 5 --p0x0 1 --s1 2 --n1 1 --n1x0 0 "
+                     "--c1x0 5 --p1x0 0.02")
+
+
+def test_a_candidate_whose_runs_are_the_currents_is_dropped_after_the_first_stage(tmp_path):
+    config = SearchConfig(**{**SMALL, "budget": 80, "neighbours": 12, "initial": BRIEF_EXPLORATION,
+                             "invisible_slots": 2, "top_k": 3, "drop_copies": True})
+    search(config, tmp_path)
+    log = events(tmp_path)
+    seeds, current, copies = log[0]["seeds"], None, []
+    for e in log:
+        if e["event"] == "baseline":
+            seeds = e["seeds"]
+        if e["event"] == "measure" and e["role"] == "initial":
+            current = e["fsm"]
+        if (e["event"] == "decision" and e["accepted"]) or e["event"] == "restart":
+            current = e["fsm"]
+        if e["event"] == "drop" and "bit for bit" in e["reason"]:
+            copies.append((e["fsm"], current, seeds[: e["runs"]], e["runs"]))
+    assert copies
+    for fsm, cur, on, runs in copies:
+        assert runs < config.runs  # dropped before the end of its race
+        for seed in on:  # the simulator says the same: every trace array equal
+            mine, theirs = (run_job(SimJob(f, config.mission, seed, config.steps, config.robots)) for f in (fsm, cur))
+            assert mine.score == theirs.score and np.array_equal(mine.objective, theirs.objective)
+            assert np.array_equal(mine.neighbours, theirs.neighbours) and np.array_equal(mine.ground, theirs.ground)
+
+
 def test_test_seeds_never_overlap_search_seeds(tmp_path):
     test = set(fresh_seeds(30))
     assert len(test) == 30

@@ -102,6 +102,8 @@ def search_command(
     replay: Annotated[bool, typer.Option(help="Read a candidate's run off the current's trace where it provably "
                                          "makes the same decisions (no simulation, no budget); a candidate "
                                          "that is the current on every seed is not raced.")] = _D["replay"],
+    drop_copies: Annotated[bool, typer.Option(help="Drop a raced candidate once its runs on every seed so far are "
+                                              "the current's, bit for bit.")] = _D["drop_copies"],
     finalists: Annotated[int, typer.Option(help="At the end, measure this many of the best currents and the "
                                            "start on 2 x --runs new seeds and return the best there (0: the "
                                            "best fresh-seed mean).")] = _D["finalists"],
