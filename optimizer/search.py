@@ -195,6 +195,7 @@ class SearchResult:
     start_test_mean: float | None
     budget_used: int  # runs simulated for the search
     test_runs_used: int  # runs simulated on the test seeds (not in the budget)
+    replayed_runs: int  # candidate runs read off the current's traces (sim.replay): free, not in the budget
     iterations: int
     accepted: int
     reason: str  # why the search stopped
@@ -360,6 +361,7 @@ class _Measurer:
         self.config, self.store, self.executor = config, store, executor
         self.budget_used = 0
         self.test_used = 0
+        self.replayed = 0
         self._charged: set[tuple[str, int]] = set()
         self._tested: set[tuple[str, int]] = set()
 
@@ -377,10 +379,12 @@ class _Measurer:
                     else:
                         self.store.put(text, seed, found, replayed=True)
                 account = self._tested if test else self._charged
-                if (charge or test) and (text, seed) not in account and not self.store.replayed(text, seed):
+                if (charge or test) and (text, seed) not in account:
                     account.add((text, seed))
                     if test:
                         self.test_used += 1
+                    elif self.store.replayed(text, seed):
+                        self.replayed += 1
                     else:
                         self.budget_used += 1
         self._simulate(jobs, keep_traces=not test)
@@ -848,6 +852,7 @@ class _Search:
             best_fsm=emit_fsm(self.best[0]), best_mean=float(self.best[1].mean()), best_test_mean=tests["best"],
             start_fsm=emit_fsm(self.start[0]), start_mean=float(self.start[1].mean()),
             start_test_mean=tests["start"], budget_used=self.m.budget_used, test_runs_used=self.m.test_used,
+            replayed_runs=self.m.replayed,
             iterations=self.iteration, accepted=self.accepted, reason=reason, estimator=c.estimator)
         if reason == "time limit":
             self.log.emit({"event": "paused", "tests": events, **dataclasses.asdict(result)})

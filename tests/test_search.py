@@ -138,12 +138,12 @@ def test_no_op_and_duplicate_candidates_are_never_simulated(tmp_path):
 
 def test_replayed_runs_are_the_simulated_ones_and_twins_are_never_raced(tmp_path):
     config = SearchConfig(**{**SMALL, "budget": 80, "neighbours": 12, "initial": NOOP_RICH})
-    search(config, tmp_path)
+    result = search(config, tmp_path)
     log = events(tmp_path)
     store = RunStore(tmp_path, config.mission, config.steps, config.robots)
     text_of = {store.key(e["fsm"]): e["fsm"] for e in log if e["event"] == "measure"}
     replayed = [r for r in score_lines(tmp_path) if r.get("replayed")]
-    assert replayed  # candidates the current's traces answered for on some seeds
+    assert replayed and result.replayed_runs == len(replayed)  # the current's traces answered for some runs
     for r in replayed:  # each is the run the simulator gives
         run = run_job(SimJob(text_of[r["key"]], config.mission, r["seed"], config.steps, config.robots))
         assert run.score == r["score"]

@@ -239,8 +239,9 @@ class SearchRecorder:
         runs = int(event.get("runs", len(event["scores"])))
         total = int(self.config.get("runs", runs))
         slot = f" [{event['slot']}]" if event.get("slot") and event["slot"] != role else ""
+        replayed = f", {event['replayed']} read off the current's runs" if event.get("replayed") else ""
         self._log(f"it {self.iteration}: measured {role} {label!r}{slot}: mean {mean:.6g} over {runs}/{total} "
-                  f"seeds ({self.budget_used} runs used)", "DEBUG")
+                  f"seeds{replayed} ({self.budget_used} runs used)", "DEBUG")
         self._time()
         if role == "initial":
             self._set_current(event["fsm"], mean, "initial")

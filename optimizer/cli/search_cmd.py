@@ -183,7 +183,8 @@ def search_command(
     console.print(result.best_fsm, highlight=False, soft_wrap=True)
     console.print(_score_line("best ", result.best_mean, result.best_test_mean, cfg, "selection bias"), highlight=False)
     console.print(_score_line("start", result.start_mean, result.start_test_mean, cfg, "difference"), highlight=False)
-    console.print(f"budget used {result.budget_used}/{cfg.budget} runs (+{result.test_runs_used} test runs), "
+    console.print(f"budget used {result.budget_used}/{cfg.budget} runs (+{result.test_runs_used} test runs; "
+                  f"{result.replayed_runs} candidate runs read off the current's instead of simulated), "
                   f"{result.iterations} iterations, {result.accepted} improvements, ranker {result.estimator}; "
                   f"stopped: {result.reason}; log in {out_dir}/events.jsonl", highlight=False)
     console.print(f"in ARGoS: pfsm export argos -m {cfg.mission} -o {cfg.mission}.argos, then", highlight=False)
