@@ -491,11 +491,12 @@ class _Search:
         if e.variant is None or self._twin is None:
             return False
         runs = self._twin[1]
+        if not all(seed in runs and self.store.score(e.text, seed) == runs[seed].score for seed in self.seeds[:n]):
+            return False
         relabel = np.array([-1 if t is None else t for t in e.variant.state_map])
-        for seed in self.seeds[:n]:
-            mine, theirs = self.store.trace(e.text, seed), runs.get(seed)
-            if mine is None or theirs is None or mine.score != theirs.score:
-                return False
+        mine_all = self.m.traces(e.text, self.seeds[:n])  # a trace lost to a kill is simulated again (identical)
+        for i, seed in enumerate(self.seeds[:n]):
+            mine, theirs = mine_all.run(i), runs[seed]
             same = [(mine.state, relabel[theirs.state]), (mine.next_state, relabel[theirs.next_state]),
                     (mine.neighbours, theirs.neighbours), (mine.ground, theirs.ground),
                     (mine.objective, theirs.objective)]
