@@ -149,6 +149,10 @@ def search_trajectory(out: Path) -> list[tuple[int, str]]:
     counts at the runs spent when the search knew it (after the baseline). The final point is the
     FSM the search returns (checked by tests/test_search_efficiency.py).
     """
+    lines = (out / "events.jsonl").read_text().splitlines()
+    logged = [json.loads(line) for line in lines if '"event": "best"' in line]
+    if logged:  # the search logs its own best (`best` events); older logs are replayed below
+        return [(e["budget_used"], e["fsm"]) for e in logged if e["event"] == "best"]
     best, points = -np.inf, []
     pending: tuple[str, float] | None = None  # an improvement (or the population winner) awaiting its baseline
 
@@ -158,7 +162,7 @@ def search_trajectory(out: Path) -> list[tuple[int, str]]:
             best = mean
             points.append((used, fsm))
 
-    for line in (out / "events.jsonl").read_text().splitlines():
+    for line in lines:
         e = json.loads(line)
         kind = e["event"]
         if kind == "baseline" and pending is not None:

@@ -682,7 +682,8 @@ class _Search:
         self.accepted = 0
         try:
             current, scores = self._start()
-            self.start = self.best = (current, scores)
+            self.start = (current, scores)
+            self._set_best(current, scores)
             self.currents = {}
             self._record_current(current, scores)
             self._loop(current, scores)
@@ -753,7 +754,7 @@ class _Search:
                 self.accepted += improved
                 sideways = 0 if improved else sideways + 1
                 if scores.mean() > self.best[1].mean():
-                    self.best = (current, scores)
+                    self._set_best(current, scores)
                 self._record_current(current, scores)
             # On a plateau, race winners beat the current by luck and are accepted; their fresh-seed means
             # (the rebaseline) do not rise. Counting those as progress kept the search on a plateau for
@@ -775,6 +776,12 @@ class _Search:
                 traces = self.m.traces(emit_fsm(current, with_id=False), self.seeds)
                 stale = sideways = 0
                 climb_best = float(scores.mean())
+
+    def _set_best(self, fsm: FSM, scores: np.ndarray) -> None:
+        """The FSM the search would return if it stopped now; a `best` event tells every reader of the log."""
+        self.best = (fsm, scores)
+        self.log.emit({"event": "best", "iteration": self.iteration, "fsm": emit_fsm(fsm, with_id=False),
+                       "mean": float(scores.mean()), "budget_used": self.m.budget_used})
 
     def _record_current(self, fsm: FSM, scores: np.ndarray) -> None:
         """Keep every FSM that became the current, with its best mean as a current (for `_final`)."""
@@ -803,7 +810,7 @@ class _Search:
                    for i, t in enumerate(names)]
         self._measure(entries, len(self.seeds), "finalist")
         winner = max(entries, key=lambda e: e.scores.mean())  # first of equals: the best by its earlier mean
-        self.best = (winner.fsm, winner.scores)
+        self._set_best(winner.fsm, winner.scores)
         self.log.emit({"event": "finalists", "seeds": self.seeds, "fsms": names,
                        "earlier_means": [self.currents[t][1] for t in names],
                        "means": [float(e.scores.mean()) for e in entries], "fsm": winner.text,

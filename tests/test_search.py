@@ -172,7 +172,7 @@ def test_finalists_choose_the_best_on_new_seeds_within_the_budget(tmp_path):
     assert final["fsm"] == best and result.best_mean == pytest.approx(np.mean(measured[best]))
     assert parse_fsm(result.best_fsm) == parse_fsm(best)
     loop_end = max(e.get("budget_used", 0) for e in log if e.get("role") != "finalist" and e["event"] != "finalists"
-                   and e["event"] not in ("test", "end"))
+                   and e["event"] not in ("test", "end", "best"))
     assert loop_end <= config.budget - config.final_reserve < result.budget_used <= config.budget
     with pytest.raises(PfsmError, match="finalists"):
         SearchConfig(**{**SMALL, "budget": 40, "runs": 4, "finalists": 4})

@@ -22,6 +22,11 @@ def test_the_curve_ends_on_the_fsm_the_search_returns(tmp_path, seed, finalists)
     result = search(SearchConfig(**TINY, budget=160, seed=seed, finalists=finalists), tmp_path)
     points = search_trajectory(tmp_path)
     assert canonical(points[-1][1]) == canonical(result.best_fsm)
+    old = tmp_path / "old"  # a log from before the search logged its `best`: replayed from the moves
+    old.mkdir()
+    lines = (tmp_path / "events.jsonl").read_text().splitlines()
+    (old / "events.jsonl").write_text("".join(line + "\n" for line in lines if '"event": "best"' not in line))
+    assert search_trajectory(old) == points
     assert canonical(points[0][1]) == canonical(result.start_fsm)
     used = [u for u, _ in points]
     assert used == sorted(used) and used[-1] <= result.budget_used

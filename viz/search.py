@@ -108,6 +108,7 @@ class SearchRecorder:
         self.budget_used = 0
         self.current_mean: float | None = None
         self.best_mean: float | None = None
+        self.best_from_log = False  # set by the first `best` event
         self.gains: dict[str, float] = {}  # canonical FSM text -> predicted gain, this iteration's visible ones
         self.points: list[tuple[float, float, int, str]] = []  # (predicted gain, measured gain, iteration, label)
         self.tests: dict[str, float] = {}  # "start" / "best" -> mean on the fresh test seeds
@@ -155,8 +156,8 @@ class SearchRecorder:
         import rerun as rr
 
         self.current_mean = mean
-        if self.best_mean is None or (may_be_best and mean > self.best_mean):
-            self.best_mean = mean
+        if not self.best_from_log and (self.best_mean is None or (may_be_best and mean > self.best_mean)):
+            self.best_mean = mean  # a log from before `best` events: the best race mean of the moves
         self._scores()
         self.rec.log(f"{self.root}/current", rr.TextDocument(
             f"**{title}** (iteration {self.iteration}, {self.budget_used} simulations): measured mean "
@@ -334,13 +335,17 @@ class SearchRecorder:
                   f"restart from {point} (measured {event['mean']:.6g})", "WARN")
         self._set_current(event["fsm"], float(event["mean"]), f"it {self.iteration}: restart", may_be_best=False)
 
+    def _on_best(self, event: dict[str, Any]) -> None:
+        self.best_from_log = True  # the search says which FSM it would return: no need to guess from the moves
+        self.best_mean = float(event["mean"])
+        self._scores()
+
     def _on_finalists(self, event: dict[str, Any]) -> None:
         self.budget_used = event["budget_used"]
         means = ", ".join(f"{m:.4g} (was {e:.4g})" for m, e in zip(event["means"], event["earlier_means"],
                                                                     strict=True))
         self._log(f"finalists, the best currents and the start, on {len(event['seeds'])} new seeds: {means}; "
                   f"the best there is returned ({event['mean']:.6g})")
-        self.best_mean = float(event["mean"])  # the finalists' seeds decide, even below the earlier best mean
         self._scores()
 
     def _on_test(self, event: dict[str, Any]) -> None:

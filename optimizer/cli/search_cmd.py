@@ -49,8 +49,10 @@ class _LiveProgress:
             self.progress.update(self.task, completed=event["budget_used"])
         if kind == "measure" and event["role"] == "initial":
             self.current = event["mean"]
-        elif kind in ("population", "restart"):
+        elif kind in ("population", "restart", "baseline"):  # a baseline: the new current on fresh seeds
             self.current = event["mean"]
+        elif kind == "best":  # what the search would return now
+            self.best = event["mean"]
         elif kind == "neighbourhood":
             self.iteration = event["iteration"]
         elif kind == "decision" and event["accepted"]:
@@ -58,8 +60,6 @@ class _LiveProgress:
             self.last = f"it {event['iteration']}: {event['label']} ({event['mean']:.4g})"
         elif kind == "test":
             self.last = f"test score of the {event['which']}: {event['mean']:.4g}"
-        if self.current is not None:
-            self.best = self.current if self.best is None else max(self.best, self.current)
         fmt = lambda x: "-" if x is None else f"{x:.4g}"  # noqa: E731
         self.progress.update(self.task, status=f"it {self.iteration} | current {fmt(self.current)} | best "
                                                f"{fmt(self.best)} | {self.last}")
