@@ -22,7 +22,7 @@ import numpy.typing as npt
 from scipy import sparse
 
 from sim.errors import FSMError, PfsmError
-from sim.fsm import FSM, Variant, emit_fsm, parse_fsm, transition_likelihood
+from sim.fsm import FSM, Variant, emit_fsm, parse_fsm, state_index_map, transition_likelihood
 from sim.trace import TraceSet
 
 FloatArray = npt.NDArray[np.float64]
@@ -104,7 +104,7 @@ def as_target(behaviour: FSM, target: FSM | Variant, index: int) -> Target:
         raise EstimatorError(f"target {index}: expected an FSM or a Variant, got {type(target).__name__}")
     if not label:
         label = fsm.id if fsm.id is not None else emit_fsm(fsm, with_id=False)
-    state_map = np.array([-1 if m is None else int(m) for m in mapping], dtype=np.int64)
+    state_map = state_index_map(mapping)
     return Target(fsm, state_map, label)
 
 

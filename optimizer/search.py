@@ -46,7 +46,7 @@ from optimizer.evidence import INVISIBLE, NOOP, TWIN, VISIBLE, classify, visited
 from optimizer.mutations import MIXES, OPERATORS, MutationContext, neighbourhood, random_design, transition_activity
 from optimizer.racing import paired_worse_p, race_stages
 from sim.errors import PfsmError
-from sim.fsm import FSM, Variant, emit_fsm, parse_fsm
+from sim.fsm import FSM, Variant, emit_fsm, parse_fsm, state_index_map
 from sim.trace import Trace, TraceSet
 
 LOG_VERSION = 2
@@ -493,7 +493,7 @@ class _Search:
         runs = self._twin[1]
         if not all(seed in runs and self.store.score(e.text, seed) == runs[seed].score for seed in self.seeds[:n]):
             return False
-        relabel = np.array([-1 if t is None else t for t in e.variant.state_map])
+        relabel = state_index_map(e.variant.state_map)
         mine_all = self.m.traces(e.text, self.seeds[:n])  # a trace lost to a kill is simulated again (identical)
         for i, seed in enumerate(self.seeds[:n]):
             mine, theirs = mine_all.run(i), runs[seed]

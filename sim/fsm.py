@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 import re
+from collections.abc import Sequence
 from dataclasses import dataclass
 from enum import IntEnum
 from typing import Literal
@@ -316,6 +317,11 @@ def _parse_transition(take, flags, used, i: int, j: int, n_states: int, strict: 
 
 # ---------------------------------------------------------------------------------------------
 # Variants: a target FSM and how the behaviour FSM's states map onto it
+
+
+def state_index_map(state_map: Sequence[int | None]) -> npt.NDArray[np.int64]:
+    """A state map as an index array: the target state of each behaviour state, -1 where it was removed."""
+    return np.array([-1 if t is None else int(t) for t in state_map], dtype=np.int64)
 
 
 @dataclass(frozen=True)

@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
-from sim.fsm import FSM, Variant, condition_table, target_table
+from sim.fsm import FSM, Variant, condition_table, state_index_map, target_table
 from sim.trace import Trace
 
 
@@ -39,7 +39,7 @@ def replay_variant(trace: Trace, current: FSM, variant: Variant,
         if image is None or (new.states[image].behaviour, new.states[image].param) != (
                 current.states[s].behaviour, current.states[s].param):
             return None  # a state the robots occupy is gone or acts differently
-    relabel = np.array([-1 if t is None else t for t in m], dtype=np.int64)
+    relabel = state_index_map(m)
     state, next_state = relabel[st], relabel[nx]
     if _has_transitions(current) != _has_transitions(new):
         return None  # the draw streams differ: an FSM without transitions draws no transition blocks
