@@ -63,6 +63,8 @@ RANKER_OPTIONS: dict[str, dict[str, Any]] = {  # arm name -> SearchConfig option
     "strict": {"accept_alpha": 0.05},  # the default, counting only race winners a paired t-test backs
     "finalists": {"finalists": 2},  # the default, choosing its best among 2 + the start on 20 new seeds
     "copies": {"drop_copies": True},  # the default, dropping a candidate whose runs are the current's, bit for bit
+    "diverse": {"diversify": 2},  # the default, restarting from new random designs every other restart (first)
+    "random-diverse": {"estimator": "random", "invisible_slots": 3, "diversify": 2},
 }
 # The loop of the first full run (up to commit bd1344d): visible candidates ranked by expected
 # gain, any accepted improvement reset --patience, restarts from one perturbation. Its arms are kept as
@@ -97,9 +99,10 @@ class Scale:
 
 SCALES = {
     "full": Scale(2500, 20, 10, 30, (
-        Scenario("foraging-random", "foraging", 2000, 5, ("default", "random", "irace", "default-v2", "random-v2")),
+        Scenario("foraging-random", "foraging", 2000, 5, ("default", "random", "irace", "diverse", "random-diverse",
+                                                                 "default-v2", "random-v2")),
         Scenario("foraging-elite", "foraging", 1000, 5, ("default", "random", "dwis", "all", "strict", "finalists",
-                                                         "copies", "default-v2", "random-v2", "dwis-v2", "all-v2"),
+                                                         "copies", "diverse", "random-diverse", "default-v2", "random-v2", "dwis-v2", "all-v2"),
                  ELITE_947),
         Scenario("aggregation-random", "aggregation", 1000, 3, ("default", "random", "irace", "default-v2",
                                                                 "random-v2")),

@@ -77,6 +77,10 @@ class SearchConfig:
     population: int = 32  # random designs raced for the start when there is no --initial
     sideways: int = 3  # most consecutive sideways moves (a candidate equal to the current)
     restart_designs: int = 4  # perturbations of the best raced for a restart point (one is usually far worse)
+    #: restarts 1, 1 + n, 1 + 2n, ... start from a race among --population new random designs instead of
+    #: perturbations of the best, as irace samples afresh (0: never); an elite is a deep local optimum of the
+    #: single mutations, and climbs from random designs reached above it (benchmarks/search_efficiency.py)
+    diversify: int = 0
     rebaseline: bool = True  # measure each new current on fresh seeds: its selecting seeds flatter it
     #: read a candidate's run off the current's trace of the same seed where it provably does the same
     #: (sim.replay): such runs cost no simulation and no budget, and a candidate that is the current on
@@ -107,7 +111,7 @@ class SearchConfig:
                      "restart_designs"):
             if getattr(self, name) < 1:
                 raise PfsmError(f"--{name.replace('_', '-')} must be at least 1, got {getattr(self, name)}")
-        for name in ("patience", "invisible_slots", "race_first", "sideways", "test_runs", "finalists"):
+        for name in ("patience", "invisible_slots", "race_first", "sideways", "test_runs", "finalists", "diversify"):
             if getattr(self, name) < 0:
                 raise PfsmError(f"--{name.replace('_', '-')} must be >= 0, got {getattr(self, name)}")
         if not 0 < self.race_alpha < 1:
@@ -679,7 +683,7 @@ class _Search:
     def run(self) -> SearchResult:
         c = self.c
         self.log.emit({"event": "start", "version": LOG_VERSION, "config": c.to_dict(), "seeds": self.seeds})
-        self.accepted = 0
+        self.accepted = self.restarts = 0
         try:
             current, scores = self._start()
             self.start = (current, scores)
@@ -821,16 +825,24 @@ class _Search:
 
         One perturbation is usually worse than the best: the race picks a good restart point
         for the price of a few first stages, as irace samples new designs around its elites.
+        With `--diversify n`, restarts 1, 1 + n, ... race `--population` new random designs instead.
         """
         c = self.c
-        rng = np.random.default_rng([c.seed, self.iteration, 1])
-        entries = self._designs(lambda: self._perturb(self.best[0], rng), c.restart_designs, 20, "perturbed best",
-                                "restart")
-        if not entries:  # every perturbation already measured: restart from the best itself
+        self.restarts += 1
+        if c.diversify and (self.restarts - 1) % c.diversify == 0:
+            rng = np.random.default_rng([c.seed, self.iteration, 2])
+            entries = self._designs(lambda: random_design(rng, c.max_states), c.population, 50, "random design",
+                                    "restart")
+        else:
+            rng = np.random.default_rng([c.seed, self.iteration, 1])
+            entries = self._designs(lambda: self._perturb(self.best[0], rng), c.restart_designs, 20,
+                                    "perturbed best", "restart")
+        if not entries:  # every design drawn already measured: restart from the best itself
             entries = [_Entry(self.best[0], emit_fsm(self.best[0], with_id=False), "best", "restart")]
         winner = self._race_designs(entries, "restart")
-        self.log.emit({"event": "restart", "iteration": self.iteration, "size": len(entries), "fsm": winner.text,
-                       "label": winner.label, "mean": float(winner.scores.mean()), "budget_used": self.m.budget_used})
+        self.log.emit({"event": "restart", "iteration": self.iteration, "size": len(entries),
+                       "fsm": winner.text, "label": winner.label, "mean": float(winner.scores.mean()),
+                       "budget_used": self.m.budget_used})
         return winner.fsm, self._rebaseline(winner) if len(entries) > 1 else winner.scores  # one: not selected
 
     def _perturb(self, fsm: FSM, rng: np.random.Generator, moves: int = 3) -> FSM:

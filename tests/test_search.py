@@ -497,6 +497,22 @@ def test_patience_counts_only_the_progress_its_rule_names(tmp_path, rule):
     assert held == called or (held == called - 1 and result.reason == "budget")
 
 
+def test_diversify_restarts_from_new_random_designs_every_nth_restart(tmp_path):
+    """--diversify 2: restarts 1, 3, 5, ... race --population new random designs; 2, 4, ... perturb the best."""
+    config = SearchConfig(**{**SMALL, "budget": 260, "patience": 1, "restart_designs": 2, "diversify": 2})
+    search(config, tmp_path)
+    log = events(tmp_path)
+    restarts = [e for e in log if e["event"] == "restart"]
+    assert len(restarts) >= 3
+    for n, e in enumerate(restarts):
+        assert e["label"].startswith("random design" if n % 2 == 0 else "perturbed best"), (n, e["label"])
+    first = restarts[0]["iteration"]  # the designs raced for it: new, random, as many as --population allows
+    raced = {e["fsm"] for e in log if e["event"] == "measure" and e["role"] == "restart" and e["iteration"] == first}
+    assert len(raced) == restarts[0]["size"] > config.restart_designs
+    with pytest.raises(PfsmError, match="--diversify must be >= 0"):
+        SearchConfig(diversify=-1)
+
+
 def test_progress_rule_is_checked():
     with pytest.raises(PfsmError, match="--progress must be one of fresh, accepted"):
         SearchConfig(progress="lucky")

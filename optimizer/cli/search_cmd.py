@@ -97,6 +97,9 @@ def search_command(
     = _D["sideways"],
     restart_designs: Annotated[int, typer.Option("--restart-designs", help="Perturbations of the best raced for "
                                                  "a restart point.")] = _D["restart_designs"],
+    diversify: Annotated[int, typer.Option(help="Restarts 1, 1 + N, 1 + 2N, ... start from a race among "
+                                           "--population new random designs instead of perturbations of the "
+                                           "best (0: never).")] = _D["diversify"],
     rebaseline: Annotated[bool, typer.Option(help="Measure each new current again on fresh seeds (its selecting "
                                              "seeds flatter it).")] = _D["rebaseline"],
     replay: Annotated[bool, typer.Option(help="Read a candidate's run off the current's trace where it provably "
