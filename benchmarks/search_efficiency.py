@@ -102,7 +102,8 @@ SCALES = {
         Scenario("foraging-random", "foraging", 2000, 5, ("default", "random", "irace", "diverse", "random-diverse",
                                                                  "default-v2", "random-v2")),
         Scenario("foraging-elite", "foraging", 1000, 5, ("default", "random", "dwis", "all", "strict", "finalists",
-                                                         "copies", "diverse", "random-diverse", "default-v2", "random-v2", "dwis-v2", "all-v2"),
+                                                         "copies", "diverse", "random-diverse", "default-v2",
+                                                         "random-v2", "dwis-v2", "all-v2"),
                  ELITE_947),
         Scenario("aggregation-random", "aggregation", 1000, 3, ("default", "random", "irace", "default-v2",
                                                                 "random-v2")),
@@ -140,6 +141,38 @@ class TestScores:
                 fh.write(json.dumps({"mission": mission, "fsm": fsm, "seed": seed, "score": trace.score}) + "\n")
                 fh.flush()
         return float(np.mean([self.cache[(mission, fsm, seed)] for seed in self.seeds]))
+
+
+class SearchRecords:
+    """Each finished search's best-so-far trajectory and test curve, in a committed file.
+
+    The run directories are ignored by git, so a fresh checkout lacks them: the tables and figures
+    are built from these records, and a search whose directory is gone keeps its row. A record is
+    rewritten (the last line of a key wins) whenever its search is read from its run directory.
+    """
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.records: dict[tuple[str, str, int], dict[str, Any]] = {}
+        if path.exists():
+            for line in path.read_text().splitlines():
+                r = json.loads(line)
+                self.records[(r["scenario"], r["arm"], r["seed"])] = r
+
+    def get(self, scenario: str, arm: str, seed: int) -> dict[str, Any] | None:
+        return self.records.get((scenario, arm, seed))
+
+    def put(self, scenario: str, arm: str, seed: int, trajectory: list[tuple[int, str]], points: list[int],
+            scores: list[float | None], wall_s: float | None = None) -> None:
+        old = self.get(scenario, arm, seed) or {}
+        record = {"scenario": scenario, "arm": arm, "seed": seed, "checkpoints": points, "test_curve": scores,
+                  "trajectory": [list(p) for p in trajectory],
+                  "wall_s": old.get("wall_s") if wall_s is None else round(wall_s)}
+        if record != old:
+            self.records[(scenario, arm, seed)] = record
+            self.path.parent.mkdir(exist_ok=True)
+            with open(self.path, "a") as fh:
+                fh.write(json.dumps(record) + "\n")
 
 
 def search_trajectory(out: Path) -> list[tuple[int, str]]:
@@ -191,15 +224,22 @@ def search_trajectory(out: Path) -> list[tuple[int, str]]:
     return points
 
 
+def records_path(scale_name: str) -> Path:
+    return HERE / "results" / f"search_efficiency_{scale_name}_searches.jsonl"
+
+
 def checkpoints(budget: int) -> list[int]:
     return [round(budget * f) for f in (0.125, 0.25, 0.375, 0.5, 0.625, 0.75, 0.875, 1.0)]
 
 
 def run_arm(scenario: Scenario, arm: str, seed: int, scale: Scale, runs_dir: Path,
-            pool: ProcessPoolExecutor) -> tuple[Path, float]:
-    """Run (or resume, or skip if finished) one search; returns its run directory and the wall time spent now."""
+            pool: ProcessPoolExecutor) -> tuple[Path, float | None]:
+    """Run (or resume, or skip if finished) one search; returns its run directory and the wall time spent now
+    (None: it was finished before)."""
     out = runs_dir / scenario.name / arm / f"seed-{seed}"
-    if out.exists() and not finished(arm, out):
+    if finished(arm, out):
+        return out, None
+    if out.exists():
         print(f"{scenario.name} {arm} seed {seed}: resuming ({out})", flush=True)
     started = time.perf_counter()
     if arm == "irace":
@@ -207,7 +247,7 @@ def run_arm(scenario: Scenario, arm: str, seed: int, scale: Scale, runs_dir: Pat
 
         budget = max(scenario.budget, IRACE_MIN_BUDGET)
         run_irace(scenario.mission, budget, seed + 1, out, steps=scale.steps, robots=scale.robots)
-    elif not finished(arm, out):
+    else:
         config = SearchConfig(mission=scenario.mission, budget=scenario.budget, runs=scale.runs, seed=seed,
                               steps=scale.steps, robots=scale.robots, initial=scenario.initial, test_runs=0,
                               **{**scale.options, **RANKER_OPTIONS[arm]})
@@ -242,6 +282,7 @@ def curve(traj: list[tuple[int, str]], points: list[int], mission: str, tests: T
 def report(scale_name: str, scale: Scale, runs_dir: Path, pool: ProcessPoolExecutor, wall: dict[str, float],
            command: str, wall_logs: list[Path] | None = None) -> str:
     tests = TestScores(runs_dir / "test_scores.jsonl", scale)
+    records = SearchRecords(records_path(scale_name))
     lines = [f"# search_efficiency.py --scale {scale_name}: best-so-far TEST score (mean over {scale.test_runs} "
              f"fresh seeds) against runs spent",
              f"# {time.strftime('%Y-%m-%d')}, python {platform.python_version()}, {platform.machine()}; "
@@ -256,19 +297,25 @@ def report(scale_name: str, scale: Scale, runs_dir: Path, pool: ProcessPoolExecu
         lines.append(f"{'arm':10s} {'done':>5s}  checkpoints (runs): " + " ".join(str(p) for p in points))
         figure[sc.name] = {}
         for arm in sc.arms:
-            outs = [runs_dir / sc.name / arm / f"seed-{s}" for s in range(sc.seeds)]
-            done = [o for o in outs if finished(arm, o)]
-            if not done:
+            rows = []
+            for seed in range(sc.seeds):
+                out = runs_dir / sc.name / arm / f"seed-{seed}"
+                if finished(arm, out):
+                    traj = trajectory_of(arm, out)
+                    records.put(sc.name, arm, seed, traj, points, curve(traj, points, sc.mission, tests, pool))
+                found = records.get(sc.name, arm, seed)
+                if found is not None and found["checkpoints"] == points:
+                    rows.append(found["test_curve"])
+            if not rows:
                 lines.append(f"{arm:10s} {0:>2d}/{sc.seeds:<2d} (not run yet)")
                 continue
-            curves = np.array([[np.nan if v is None else v for v in curve(trajectory_of(arm, o), points, sc.mission,
-                                                                          tests, pool)] for o in done])
+            curves = np.array([[np.nan if v is None else v for v in row] for row in rows], dtype=float)
             med = np.nanmedian(curves, axis=0)
             lo, hi = np.nanmin(curves, axis=0), np.nanmax(curves, axis=0)
             digits = 3 if np.nanmax(np.abs(curves)) < 10 else 1  # aggregation scores are fractions
             cells = " ".join(f"{m:.{digits}f} [{a:.{digits}f}, {b:.{digits}f}]" for m, a, b in zip(med, lo, hi,
                                                                                           strict=True))
-            lines.append(f"{arm:10s} {len(done):>2d}/{sc.seeds:<2d} {cells}")
+            lines.append(f"{arm:10s} {len(rows):>2d}/{sc.seeds:<2d} {cells}")
             figure[sc.name][arm] = (points, curves)
     lines += targets(figure)
     if wall:
@@ -410,6 +457,7 @@ def main() -> None:
     wall: dict[str, float] = {}
     command = " ".join(["benchmarks/search_efficiency.py", *sys.argv[1:]])
     tests = TestScores(runs_dir / "test_scores.jsonl", scale)
+    records = SearchRecords(records_path(args.scale))
     with ProcessPoolExecutor(args.workers) as pool:
         if not args.report_only:
             for seed in range(max(sc.seeds for sc in chosen)):  # seed by seed: a partial run covers every arm
@@ -418,10 +466,14 @@ def main() -> None:
                         if seed >= sc.seeds or (args.arms and arm not in args.arms):
                             continue
                         out, spent = run_arm(sc, arm, seed, scale, runs_dir, pool)
-                        wall[f"{sc.name}/{arm}/{seed}"] = spent
+                        if spent is not None:
+                            wall[f"{sc.name}/{arm}/{seed}"] = spent
                         # test-score its curve now: the report at the end then only reads the cache
-                        scores = curve(trajectory_of(arm, out), checkpoints(sc.budget), sc.mission, tests, pool)
-                        print(f"{sc.name} {arm} seed {seed}: done in {spent:.0f} s ({out}); test curve "
+                        traj, points = trajectory_of(arm, out), checkpoints(sc.budget)
+                        scores = curve(traj, points, sc.mission, tests, pool)
+                        if finished(arm, out):
+                            records.put(sc.name, arm, seed, traj, points, scores, spent)
+                        print(f"{sc.name} {arm} seed {seed}: done in {spent or 0:.0f} s ({out}); test curve "
                               + " ".join("-" if v is None else f"{v:.1f}" for v in scores), flush=True)
         text = report(args.scale, scale, runs_dir, pool, wall, command, args.wall_log)
     print(text)

@@ -74,7 +74,7 @@ MISSIONS = ("foraging", "aggregation", "shelter")
 KINDS = {"prediction": ("params-mild", "removal", "behaviour", "transition"), "local-search": ("neighbourhood",)}
 #: the thesis's estimators and the seed documents' (wis, pwis), each with its bootstrap interval
 ESTIMATORS = ("naive", "wis", "pwis", "dwis", "dawis", "ire", "pdis", "cwpdis", "model", "mis")
-SEARCH_RUNS = ROOT / "benchmarks/runs/search_efficiency/full"
+SEARCH_RECORDS = ROOT / "benchmarks/results/search_efficiency_full_searches.jsonl"  # committed
 MIN_ACTIVE = 3  # prediction bases of aggregation and shelter: states robots occupy in the base's traces
 # The reference system (ARGoS), issue 10: within-base Spearman averaged over the 8 elites, NSE medians
 THESIS_SPEARMAN = {"params-mild": {"dwis": 0.70, "dawis": 0.93, "ire": 0.0, "cwpdis": -0.23, "model": 0.13,
@@ -109,31 +109,42 @@ def canonical(text: str) -> str:
     return emit_fsm(parse_fsm(text, max_states=None), with_id=False)
 
 
-def search_bests(mission: str, search_runs: Path = SEARCH_RUNS) -> list[tuple[str, str, float]]:
-    """(name, FSM, mean) of every finished search of the search benchmark from random starts, best first."""
-    found = []
-    for path in sorted(search_runs.glob(f"{mission}-random/*/seed-*/events.jsonl")):
-        for line in reversed(path.read_text().splitlines()):
-            try:
-                event = json.loads(line)
-            except json.JSONDecodeError:
-                continue
-            if event.get("event") == "end" and event.get("best_fsm"):
-                found.append((f"{path.parent.parent.name}-{path.parent.name}", event["best_fsm"],
-                              float(event.get("best_mean") or 0.0)))
-            break
-    return sorted(found, key=lambda x: -x[2])
+def search_bests(mission: str, search_records: Path = SEARCH_RECORDS) -> list[tuple[str, str, float]]:
+    """(name, FSM, test score) from the search benchmark's committed records of its searches from random starts.
+
+    First every search's final best, best first by its score on the 30 test seeds; then, for more
+    bases, the best each search held at an earlier checkpoint before its final one, best first.
+    """
+    if not search_records.exists():
+        return []
+    records = {}
+    for line in search_records.read_text().splitlines():
+        r = json.loads(line)
+        if r["scenario"] == f"{mission}-random" and r["arm"] != "irace":
+            records[(r["arm"], r["seed"])] = r  # the last line of a search wins
+    finals, earlier = [], []
+    for (arm, seed), r in sorted(records.items()):
+        held = []  # (FSM, test score) of the best-so-far at each checkpoint, first to last, distinct
+        for point, score in zip(r["checkpoints"], r["test_curve"], strict=True):
+            seen = [fsm for used, fsm in r["trajectory"] if used <= point]
+            if seen and score is not None and (not held or held[-1][0] != seen[-1]):
+                held.append((seen[-1], float(score)))
+        if held:
+            finals.append((f"{arm}-seed-{seed}", *held[-1]))
+        if len(held) > 1:
+            earlier.append((f"{arm}-seed-{seed}-earlier", *held[-2]))
+    return sorted(finals, key=lambda x: -x[2]) + sorted(earlier, key=lambda x: -x[2])
 
 
-def candidate_bases(experiment: str, mission: str, search_runs: Path) -> list[tuple[str, str]]:
+def candidate_bases(experiment: str, mission: str, search_records: Path) -> list[tuple[str, str]]:
     """(name, canonical FSM) of the bases to try, in order, without duplicates."""
     if mission == "foraging":
         named = list(ELITES.items())
         if experiment == "local-search":  # the 8 elites + the best FSMs the searches found
-            named += [(f"search-{n}", fsm) for n, fsm, _ in search_bests("foraging", search_runs)]
+            named += [(f"search-{n}", fsm) for n, fsm, _ in search_bests("foraging", search_records)]
     else:
         named = [("prediction_quality", AGGREGATION if mission == "aggregation" else SHELTER)]
-        named += [(f"search-{n}", fsm) for n, fsm, _ in search_bests(mission, search_runs)]
+        named += [(f"search-{n}", fsm) for n, fsm, _ in search_bests(mission, search_records)]
     out: dict[str, str] = {}
     for name, fsm in named:
         out.setdefault(canonical(fsm), name)
@@ -198,17 +209,25 @@ class Measurer:
 
 
 def build_plan(run_dir: Path, experiment: str, mission: str, scale: Scale, seed: int, measurer: Measurer,
-               max_bases: int, search_runs: Path) -> dict:
-    """The bases and their targets (FSM, kind, state map, label): read back if stored, else built and stored."""
+               max_bases: int, search_records: Path, published: Path | None = None) -> dict:
+    """The bases and their targets (FSM, kind, state map, label): read back if stored, else built and stored.
+
+    `published` is the plan a committed report holds (its plan.json): a fresh checkout, which lacks the
+    run directory, repeats that report's experiment exactly from it.
+    """
     path = run_dir / f"targets-{experiment}.json"
     config = {"experiment": experiment, "mission": mission, "scale": asdict(scale), "seed": seed,
               "max_bases": max_bases}
+    if not path.exists() and published is not None and published.exists() \
+            and json.loads(published.read_text())["config"] == config:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(published.read_text())
     if path.exists():
         plan = json.loads(path.read_text())
         if plan["config"] != config:
             raise PfsmError(f"{path} was built for {plan['config']}, not {config}: use another run directory")
         return plan
-    candidates = candidate_bases(experiment, mission, search_runs)
+    candidates = candidate_bases(experiment, mission, search_records)
     filtered = mission != "foraging" and experiment == "prediction"  # by their traces' active states
     if not filtered:
         candidates = candidates[:max_bases]
@@ -243,7 +262,8 @@ def build_plan(run_dir: Path, experiment: str, mission: str, scale: Scale, seed:
 
 def run_experiment(experiment: str, mission: str, scale: Scale, run_dir: Path, *, workers: int = 2, seed: int = 0,
                    simulate: Callable[[SimJob], Trace] | None = run_job, max_bases: int | None = None,
-                   search_runs: Path = SEARCH_RUNS) -> tuple[dict, list[PredictionResult], dict]:
+                   search_records: Path = SEARCH_RECORDS, published: Path | None = None,
+                   ) -> tuple[dict, list[PredictionResult], dict]:
     """Simulate what is missing, then predict: (plan, one PredictionResult per base and kind, session times)."""
     started, cpu0 = time.time(), _cpu()
     store = RunStore(run_dir, mission, scale.steps, scale.robots)
@@ -252,7 +272,7 @@ def run_experiment(experiment: str, mission: str, scale: Scale, run_dir: Path, *
     pool = ProcessPoolExecutor(workers) if workers > 1 and simulate is not None else None
     sim = Measurer(store, seeds, pool, simulate)
     try:
-        plan = build_plan(run_dir, experiment, mission, scale, seed, sim, cap, search_runs)
+        plan = build_plan(run_dir, experiment, mission, scale, seed, sim, cap, search_records, published)
         sim.ensure([b["fsm"] for b in plan["bases"]], True, "bases")
         sim.ensure([t["fsm"] for b in plan["bases"] for t in b["targets"]], False, "targets")
     except BaseException:
@@ -590,6 +610,11 @@ def write_report(out: Path, plan: dict, rows: list[dict], experiment: str, missi
              "- Targets: " + ", ".join(f"{k} {n}" for k, n in per_kind.items())
              + (f" (up to {scale.per_kind} per kind; removal: every single-state removal)" if experiment == "prediction"
                 else f" (N = {scale.neighbours} neighbours per base, drawn as the search draws them)") + ".",
+             "- Plan: [plan.json](plan.json), every base's and target's FSM; in a fresh checkout (no run directory) "
+             "the same command repeats this experiment from it.",
+             "- Recording: [report.rrd](report.rrd) (`rerun report.rrd`, rerun 0.41): this report and its figures' "
+             "data (estimate-vs-measured scatters per kind and estimator, NSE medians"
+             + (", p_k(N) curves" if experiment == "local-search" else "") + ").",
              f"- Estimators (each with its bootstrap interval over runs, ci=True, 200 resamples, 95%, and ESS): "
              f"{', '.join(ESTIMATORS)}.",
              f"- Machine: {os.cpu_count()} CPUs, {platform.machine()}, {platform.platform()}, python "
@@ -700,6 +725,26 @@ def write_report(out: Path, plan: dict, rows: list[dict], experiment: str, missi
     return path
 
 
+def write_recording(path: Path, rows: list[dict], markdown: str, experiment: str) -> Path:
+    """The report and its figures' data as a rerun recording (`viz.report`)."""
+    import uuid
+
+    from viz import close_recording, open_recording
+    from viz.report import REPORT_APPLICATION_ID, record_report
+
+    kinds = {k: [r for r in rows if r["kind"] == k] for k in kinds_of(rows)}
+    scatters = {k: {e: (_col(sel, "measured_mean"), _col(sel, f"{e}_pred"), [r["base"] for r in sel])
+                    for e in ESTIMATORS} for k, sel in kinds.items()}
+    nse_medians = {k: {e: nse_median(sel, e) for e in ESTIMATORS} for k, sel in kinds.items()}
+    curves = ({n: [c[0] for c in cells] for n, cells in p_k_table(rows).items()} if experiment == "local-search"
+              else None)
+    rec = open_recording(path, application_id=REPORT_APPLICATION_ID, name=path.parent.name,
+                         recording_id=str(uuid.uuid5(uuid.NAMESPACE_URL, f"pfsm-report/{path.parent.name}")))
+    record_report(rec, markdown=markdown, scatters=scatters, nse_medians=nse_medians, p_k=curves)
+    close_recording(rec)
+    return path
+
+
 def _duration(seconds: float) -> str:
     return f"{seconds:.1f} s" if seconds < 120 else f"{seconds / 60:.1f} min" if seconds < 7200 else \
         f"{seconds / 3600:.2f} h"
@@ -728,8 +773,8 @@ def main(argv: Sequence[str] | None = None, simulate: Callable[[SimJob], Trace] 
                                                                "nothing")
     ap.add_argument("--runs-dir", type=Path, default=ROOT / "benchmarks/runs/thesis",
                     help="runs go to RUNS_DIR/<scale>/<mission>/")
-    ap.add_argument("--search-runs", type=Path, default=SEARCH_RUNS,
-                    help="the search benchmark's run directory (best FSMs as extra bases)")
+    ap.add_argument("--search-records", type=Path, default=SEARCH_RECORDS,
+                    help="the search benchmark's records of its searches (their best FSMs as bases)")
     ap.add_argument("--out", type=Path, help="report folder (default: docs/results/<experiment>-<mission> at full "
                                              "scale, under the run directory otherwise)")
     args = ap.parse_args(argv)
@@ -742,7 +787,8 @@ def main(argv: Sequence[str] | None = None, simulate: Callable[[SimJob], Trace] 
     command = shlex.join([".venv/bin/python", "benchmarks/thesis_experiments.py", *argv])
     plan, results, session = run_experiment(args.experiment, args.mission, scale, run_dir, workers=args.workers,
                                             seed=args.seed, simulate=None if args.report_only else simulate,
-                                            max_bases=args.bases, search_runs=args.search_runs)
+                                            max_bases=args.bases, search_records=args.search_records,
+                                            published=out / "plan.json")
     if not results:
         raise PfsmError("no base with targets: nothing to report")
     session["command"] = command
@@ -753,8 +799,10 @@ def main(argv: Sequence[str] | None = None, simulate: Callable[[SimJob], Trace] 
     out.mkdir(parents=True, exist_ok=True)
     rows = rows_of(plan, results, scale.runs)
     write_csv(rows, out / "results.csv")
+    (out / "plan.json").write_text(json.dumps(plan, indent=1) + "\n")  # bases and targets: the report is repeatable
     names = figures(rows, out, args.experiment)
     report = write_report(out, plan, rows, args.experiment, args.mission, args.scale, command, sessions, names)
+    write_recording(out / "report.rrd", rows, report.read_text(), args.experiment)
     print(f"report: {report} ({len(rows)} targets over {len(plan['bases'])} bases; this session simulated "
           f"{session['simulated']} runs in {session['wall_s']:.0f} s)", file=sys.stderr)
     return report

@@ -31,6 +31,7 @@ from optimizer.experiments import make_targets
 from sim import derive_seeds, run_job, run_many
 from sim.errors import PfsmError
 from sim.fsm import parse_fsm
+from tests.rrd_reader import load_rrd
 
 ELITE_947 = parse_fsm(te.ELITES["947"])
 
@@ -160,7 +161,7 @@ class Counting:
 
 def _argv(tmp: Path, experiment: str = "prediction", *extra: str) -> list[str]:
     return ["--scale", "tiny", "--mission", "foraging", "--experiment", experiment, "--workers", "1", "--bases", "1",
-            "--runs-dir", str(tmp / "runs"), "--search-runs", str(tmp / "no-searches"), "--out",
+            "--runs-dir", str(tmp / "runs"), "--search-records", str(tmp / "no-searches.jsonl"), "--out",
             str(tmp / "out" / experiment), *extra]
 
 
@@ -174,6 +175,10 @@ def tiny(tmp_path_factory):
     sim = Counting()
     report = te.main(_argv(tmp), simulate=sim)
     return tmp, report, sim.calls
+
+
+def _num(value: str) -> float:
+    return float(value) if value not in ("", "nan") else math.nan
 
 
 def _read_csv(path: Path) -> list[dict]:
@@ -204,6 +209,7 @@ def test_prediction_end_to_end(tiny):
     text = report.read_text()
     figures = sorted(p.name for p in out.glob("*.png"))
     assert figures == sorted(["nse_boxplot.png"] + [f"scatter_{k}.png" for k in te.KINDS["prediction"]])
+    assert "(plan.json)" in text
     for name in figures + ["results.csv"]:
         assert f"({name})" in text and (out / name).stat().st_size > 1000
         if name.endswith(".png"):
@@ -213,12 +219,19 @@ def test_prediction_end_to_end(tiny):
         assert heading in text
     assert "thesis_experiments.py --scale tiny" in text and "3 runs x 400 steps x 6 robots" in text
     assert "| params-mild |" in text and "| removal |" in text
+    rrd = load_rrd(out / "report.rrd")  # one scatter per kind and estimator, one NSE bar per estimator
+    for kind in te.KINDS["prediction"]:
+        sel = [r for r in rows if r["kind"] == kind]
+        points = rrd[f"report/scatter/{kind}/naive/plot/points"].static["Points2D:positions"]
+        assert len(points) == len(sel)
+        bars = rrd[f"report/nse/{kind}"].static["BarChart:values"][0]
+        assert len(np.ravel(bars["buffer"])) == len(te.ESTIMATORS)
 
 
 def _run(tmp: Path, simulate):
     """The experiment without its report (figures take seconds)."""
     return te.run_experiment("prediction", "foraging", te.SCALES["tiny"], tmp / "runs/tiny/foraging", workers=1,
-                             simulate=simulate, max_bases=1, search_runs=tmp / "no-searches")
+                             simulate=simulate, max_bases=1, search_records=tmp / "no-searches.jsonl")
 
 
 def test_a_second_report_simulates_nothing(tiny):
@@ -299,6 +312,18 @@ def test_local_search_end_to_end(tiny):
     text = report.read_text()
     assert "(p_k.png)" in text and (report.parent / "p_k.png").exists()
     assert "| random |" in text and "| perfect |" in text
+    # the recording holds the report and its figures' data: p_k curves as the table computes them
+    rrd = load_rrd(report.parent / "report.rrd")
+    assert rrd.application_ids == ["pfsm-report"] and rrd.blueprints >= 1
+    assert rrd["report/text"].static["TextDocument:text"] == [text]
+    table = te.p_k_table([{**r, **{k: _num(v) for k, v in r.items() if k.endswith(("_mean", "_pred"))}}
+                          for r in rows])
+    for name in ("dwis", "random", "perfect"):
+        curve = rrd[f"report/p_k/{name}"]
+        assert curve.times["k"] == [1, 2, 3, 4]
+        assert np.allclose(np.ravel(curve.columns["Scalars:scalars"]), [c[0] for c in table[name]], rtol=1e-4)
+    points = rrd["report/scatter/neighbourhood/dwis/plot/points"].static["Points2D:positions"]
+    assert np.allclose(points, [(_num(r["measured_mean"]), _num(r["dwis_pred"])) for r in rows], rtol=1e-4)
 
 
 def test_an_elite_outside_the_design_space_gets_every_kind_of_target():
@@ -310,3 +335,33 @@ def test_an_elite_outside_the_design_space_gets_every_kind_of_target():
     for t in make_targets(elite, traces, "params-mild", 4, np.random.default_rng(0)):  # only parameters change
         assert [[(tr.target, tr.condition) for tr in s.transitions] for s in t.fsm.states] == \
                [[(tr.target, tr.condition) for tr in s.transitions] for s in elite.states]
+
+
+def test_a_published_plan_repeats_the_report_in_a_fresh_checkout(tiny, tmp_path):
+    """The report's plan.json holds its bases and targets; without a run directory the experiment takes them."""
+    tmp, report, _ = tiny
+    published = json.loads((report.parent / "plan.json").read_text())
+    assert published == json.loads((tmp / "runs/tiny/foraging/targets-prediction.json").read_text())
+    published["bases"][0]["targets"] = published["bases"][0]["targets"][:2]  # a plan this run would not build
+    out = tmp_path / "out" / "prediction"
+    out.mkdir(parents=True)
+    (out / "plan.json").write_text(json.dumps(published))
+    te.main(_argv(tmp_path, "prediction"), simulate=Counting())  # a fresh run directory
+    assert len(_read_csv(out / "results.csv")) == 2
+
+
+def test_search_bases_come_from_the_committed_search_records(tmp_path):
+    """Final bests first (by test score), then the best each search held at its checkpoint before."""
+    records = tmp_path / "searches.jsonl"
+    lines = [{"scenario": "shelter-random", "arm": "default", "seed": 0, "checkpoints": [10, 20, 30],
+              "test_curve": [1.0, 2.0, 5.0], "trajectory": [[0, "A"], [15, "B"], [25, "C"]]},
+             {"scenario": "shelter-random", "arm": "random", "seed": 1, "checkpoints": [10, 20, 30],
+              "test_curve": [4.0, 4.0, 4.0], "trajectory": [[5, "D"]]},
+             {"scenario": "shelter-random", "arm": "irace", "seed": 0, "checkpoints": [10, 20, 30],
+              "test_curve": [9.0, 9.0, 9.0], "trajectory": [[5, "E"]]},
+             {"scenario": "aggregation-random", "arm": "default", "seed": 0, "checkpoints": [10, 20, 30],
+              "test_curve": [9.0, 9.0, 9.0], "trajectory": [[5, "F"]]}]
+    records.write_text("".join(json.dumps(r) + "\n" for r in lines))
+    assert te.search_bests("shelter", records) == [("default-seed-0", "C", 5.0), ("random-seed-1", "D", 4.0),
+                                                   ("default-seed-0-earlier", "B", 2.0)]
+    assert te.search_bests("shelter", tmp_path / "missing.jsonl") == []

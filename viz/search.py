@@ -47,6 +47,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from viz.blueprints import search_blueprint
+from viz.plots import PLOT_H, PLOT_W, SCATTER_BOUNDS, log_framed_scatter  # noqa: F401 (PLOT_*: the frame's size)
 from viz.run import Timelines, record_run
 
 if TYPE_CHECKING:
@@ -55,9 +56,6 @@ if TYPE_CHECKING:
 REPLAY_TIMELINE = "replay_step"  # shared by every replayed run
 Simulate = Callable[..., Any]  # sim.simulate's signature: (fsm, mission, seed, *, steps, robots, record_poses)
 _OLD, _NEW = (110, 150, 200), (255, 140, 0)
-PLOT_W, PLOT_H = 2.4, 1.0  # the estimate-vs-measured frame, in view units (wider than tall, like its view)
-SCATTER_BOUNDS = ((-0.3, PLOT_W + 1.5), (-PLOT_H - 0.22, 0.26))  # the view: frame, titles, legend on the right
-_TEXT = (70, 70, 70)  # a label's box takes its point's colour: dark boxes, light text
 
 
 def _fmt(x: float | None) -> str:
@@ -389,47 +387,10 @@ class SearchRecorder:
 
     def _scatter(self) -> None:
         """Every point so far as (predicted gain, measured gain) over the current, this iteration's
-        highlighted, with the diagonal predicted = measured.
-
-        The points keep their values (gains); a transform at `plot` maps the range of all points so
-        far onto a fixed PLOT_W x PLOT_H frame drawn in the view's own units, with axes, ticks, titles
-        and a legend. Frame and transform are static, re-logged with each point: a finished file shows
-        the final range at every time, so nothing rescales as the cursor moves."""
-        import rerun as rr
-
-        root = f"{self.root}/estimate_vs_measured"
-        xy = np.array([(e, m) for e, m, _, _ in self.points] or [(-1.0, 1.0)], dtype=np.float64)  # none yet: +-1
-        lo, hi = min(float(xy.min()), 0.0), max(float(xy.max()), 0.0)
-        pad = 0.06 * (hi - lo) if hi > lo else 1.0
-        lo, hi = lo - pad, hi + pad
-        sx, sy = PLOT_W / (hi - lo), PLOT_H / (hi - lo)  # view units per unit of gain; view y points down
-        self.rec.log(f"{root}/plot", rr.Transform3D(translation=(-lo * sx, lo * sy, 0.0), scale=(sx, -sy, 1.0)),
-                     static=True)
-        if self.points:
-            colours = [_NEW if it == self.iteration else _OLD for _, _, it, _ in self.points]
-            labels = [f"it {it}: {label}" for _, _, it, label in self.points]
-            self.rec.log(f"{root}/plot/points", rr.Points2D(xy, colors=colours, labels=labels, radii=[-5.0],
-                                                            show_labels=False, draw_order=30.0))
-        self.rec.log(f"{root}/plot/diagonal", rr.LineStrips2D([[(lo, lo), (hi, hi)]], radii=[-1.0],
-                                                              colors=[(160, 160, 160)], show_labels=False,
-                                                              labels=["predicted = measured"]), static=True)
-        self.rec.log(f"{root}/plot/zero", rr.LineStrips2D([[(lo, 0.0), (hi, 0.0)], [(0.0, lo), (0.0, hi)]],
-                                                          radii=[-0.5], colors=[(90, 90, 90)]), static=True)
-        grey = (220, 220, 220)
-        ticks = np.linspace(lo + pad, hi - pad, 5)
-        frame = f"{root}/frame"
-        self.rec.log(f"{frame}/axes", rr.LineStrips2D([[(0.0, 0.0), (PLOT_W, 0.0)], [(0.0, 0.0), (0.0, -PLOT_H)]],
-                                                      radii=[-1.0], colors=[grey]), static=True)
-        x_ticks = [((t - lo) * sx, 0.04) for t in ticks]
-        y_ticks = [(-0.14, -(t - lo) * sy) for t in ticks]
-        self.rec.log(f"{frame}/ticks", rr.Points2D(x_ticks + y_ticks, labels=[f"{t:.3g}" for t in ticks] * 2,
-                                                   radii=[-0.5], colors=[_TEXT], show_labels=True), static=True)
-        self.rec.log(f"{frame}/titles", rr.Points2D(
-            [(PLOT_W / 2, 0.17), (0.8, -PLOT_H - 0.12)], labels=["predicted gain over the current →",
-                                                                  "↑ measured gain over the current"],
-            radii=[-0.5], colors=[_TEXT], show_labels=True), static=True)
-        x = PLOT_W + 0.8
-        self.rec.log(f"{frame}/legend", rr.Points2D(
-            [(x, -PLOT_H + 0.05), (x, -PLOT_H + 0.3), (x, -PLOT_H + 0.55)],
-            labels=["this iteration", "earlier iterations", "line: predicted = measured"],
-            colors=[_NEW, _OLD, _TEXT], radii=[-5.0, -5.0, -0.5], show_labels=True), static=True)
+        highlighted, in a fixed frame with the diagonal predicted = measured (`viz.plots`)."""
+        xy = np.array([(e, m) for e, m, _, _ in self.points], dtype=np.float64)
+        log_framed_scatter(self.rec, f"{self.root}/estimate_vs_measured", xy,
+                           colours=[_NEW if it == self.iteration else _OLD for _, _, it, _ in self.points],
+                           labels=[f"it {it}: {label}" for _, _, it, label in self.points],
+                           x_title="predicted gain over the current", y_title="measured gain over the current",
+                           legend=[("this iteration", _NEW), ("earlier iterations", _OLD)], zero_lines=True)
