@@ -72,8 +72,9 @@ from sim.trace import Trace, TraceSet  # noqa: E402
 EXPERIMENTS = ("prediction", "local-search")
 MISSIONS = ("foraging", "aggregation", "shelter")
 KINDS = {"prediction": ("params-mild", "removal", "behaviour", "transition"), "local-search": ("neighbourhood",)}
-#: the thesis's estimators and the seed documents' (wis, pwis), each with its bootstrap interval
-ESTIMATORS = ("naive", "wis", "pwis", "dwis", "dawis", "ire", "pdis", "cwpdis", "model", "mis")
+#: the thesis's estimators, the seed documents' (wis, pwis) and rdwis (D_WIS with record-weighted states), each with its
+#: bootstrap interval
+ESTIMATORS = ("naive", "wis", "pwis", "dwis", "dawis", "rdwis", "ire", "pdis", "cwpdis", "model", "mis")
 SEARCH_RECORDS = ROOT / "benchmarks/results/search_efficiency_full_searches.jsonl"  # committed
 MIN_ACTIVE = 3  # prediction bases of aggregation and shelter: states robots occupy in the base's traces
 # The reference system (ARGoS), issue 10: within-base Spearman averaged over the 8 elites, NSE medians
@@ -460,8 +461,11 @@ def figures(rows: list[dict], out: Path, experiment: str) -> list[str]:
         J = _col(sel, "measured_mean")
         bases = list(dict.fromkeys(r["base"] for r in sel))
         colour = [bases.index(r["base"]) for r in sel]
-        fig, axes = plt.subplots(2, 5, figsize=(16, 6.6), squeeze=False)
-        for ax, e in zip(axes.ravel(), ESTIMATORS, strict=True):
+        cols = -(-len(ESTIMATORS) // 2)
+        fig, axes = plt.subplots(2, cols, figsize=(3.2 * cols, 6.6), squeeze=False)
+        for ax in axes.ravel()[len(ESTIMATORS):]:
+            ax.set_visible(False)
+        for ax, e in zip(axes.ravel(), ESTIMATORS, strict=False):
             P, lo, hi = _col(sel, f"{e}_pred"), _col(sel, f"{e}_low"), _col(sel, f"{e}_high")
             ok = np.isfinite(P)
             if ok.any():

@@ -174,10 +174,15 @@ def _group_sums(lw: FloatArray, values: FloatArray, rec: dict[str, Any]) -> tupl
     return sum_wg, sum_w, scale, ess_k
 
 
-def _dwis_like(nb: Neighbourhood, opts: Mapping[str, Any], ordinary: bool) -> list[RunStats]:
+def _dwis_like(nb: Neighbourhood, opts: Mapping[str, Any], ordinary: bool, by_records: bool = False) -> list[RunStats]:
+    """D_WIS / D_OIS: the score times the mean over states of (target value / behaviour value); with
+    `by_records`, each state's ratio weighted by its share of the records instead of 1/S."""
     rec = _dwis_records(nb, float(opts["gamma"]), opts["reward"])
     scores, S, E, K = nb.traces.scores, nb.S, nb.E, len(nb.targets)
     V = rec["V"]
+    records = np.zeros(E * S)
+    records[rec["groups"]] = rec["count"]
+    records = records.reshape(E, S)
     wis_es = np.zeros((K, E * S))
     ess_k = np.zeros(K)
     chunk = max(1, int(4e6 // max(1, E * nb.N * rec["k_max"])))  # bound the (segments x targets) array
@@ -202,7 +207,12 @@ def _dwis_like(nb: Neighbourhood, opts: Mapping[str, Any], ordinary: bool) -> li
         def combine(c: FloatArray, per_run=per_run) -> FloatArray:
             vb = run_mean(c, V)
             ratio = np.where(vb != 0, safe_div(run_mean(c, per_run), vb), 1.0)
-            return run_mean(c, scores) * ratio.sum(axis=1) / S
+            if not by_records:
+                return run_mean(c, scores) * ratio.sum(axis=1) / S
+            n = run_sum(c, records)
+            total = n.sum(axis=1, keepdims=True)
+            share = np.where(total > 0, safe_div(n, total), 1.0 / S)  # no record at all: every ratio is 1
+            return run_mean(c, scores) * (share * ratio).sum(axis=1)
 
         out.append(RunStats(combine, float(ess_k[k]), {"records": float(rec["g"].size)}))
     return out
@@ -212,6 +222,13 @@ def _dwis_like(nb: Neighbourhood, opts: Mapping[str, Any], ordinary: bool) -> li
                     {"gamma": 0.99}, needs_rewards=True)
 def dwis(nb: Neighbourhood, opts: Mapping[str, Any]) -> list[RunStats]:
     return _dwis_like(nb, opts, ordinary=False)
+
+
+@register_estimator("rdwis", "D_WIS with each state's value ratio weighted by the state's share of the records "
+                    "(rewarded steps), not 1/S: a rarely rewarded state's noisy ratio no longer counts as much as "
+                    "the state where the rewards are", {"gamma": 0.99}, needs_rewards=True)
+def rdwis(nb: Neighbourhood, opts: Mapping[str, Any]) -> list[RunStats]:
+    return _dwis_like(nb, opts, ordinary=False, by_records=True)
 
 
 @register_estimator("dois", "D_OIS: D_WIS with the weight sum replaced by the record count (ordinary IS)",

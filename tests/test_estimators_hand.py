@@ -85,6 +85,9 @@ def test_dwis_and_dois():
     # run averages: WIS(0) = 1.15, V(0) = 1.125, WIS(1) = 0.5, V(1) = 0.5
     # D_WIS = (1/2) * 3 * (1.15/1.125 + 1) = 91/30
     assert value("dwis", gamma=0.5) == pytest.approx(91 / 30)
+    # rdwis: the ratios weighted by the states' records, 5 in state 0 (run 0: A, B at t=1, 2; run 1: D) and
+    #   1 in state 1 (C): (1/2) * 3 * 2 * (5/6 * 1.15/1.125 + 1/6 * 1) = 55/18
+    assert value("rdwis", gamma=0.5) == pytest.approx(55 / 18)
     # D_OIS: WIS_0(0) = 8.9375 / 4, WIS_1(0) = 0.5 / 1, WIS_1(1) = 1 / 1
     #   WIS(0) = (2.234375 + 0.5) / 2 = 1.3671875, WIS(1) = 0.5
     assert value("dois", gamma=0.5) == pytest.approx(1.5 * (1.3671875 / 1.125 + 1.0))
