@@ -30,3 +30,23 @@ def test_the_curve_ends_on_the_fsm_the_search_returns(tmp_path, seed, finalists)
     assert canonical(points[0][1]) == canonical(result.start_fsm)
     used = [u for u, _ in points]
     assert used == sorted(used) and used[-1] <= result.budget_used
+
+
+def test_the_report_keeps_a_search_whose_run_directory_is_gone(tmp_path, monkeypatch):
+    """The tables come from the committed per-search records: a fresh checkout (no run directories) rebuilds
+    them, and a record is rewritten only when its search changed."""
+    import benchmarks.search_efficiency as se
+
+    records = tmp_path / "searches.jsonl"
+    monkeypatch.setattr(se, "records_path", lambda scale_name: records)
+    monkeypatch.setattr(se, "_plot", lambda figure, path: None)
+    scale = se.Scale(60, 6, 4, 3, (se.Scenario("tiny", "aggregation", 80, 2, ("default",)),))
+    points = se.checkpoints(80)
+    store = se.SearchRecords(records)
+    store.put("tiny", "default", 0, [(4, "A"), (40, "B")], points, [0.1] * 4 + [0.3] * 4, wall_s=12.0)
+    store.put("tiny", "default", 0, [(4, "A"), (40, "B")], points, [0.1] * 4 + [0.3] * 4)  # unchanged: kept
+    assert len(records.read_text().splitlines()) == 1
+    assert se.SearchRecords(records).get("tiny", "default", 0)["wall_s"] == 12
+    text = se.report("tiny", scale, tmp_path / "runs", None, {}, "cmd")  # no run directory at all
+    row = next(line for line in text.splitlines() if line.startswith("default"))
+    assert " 1/2 " in row and row.endswith("0.300 [0.300, 0.300]")
