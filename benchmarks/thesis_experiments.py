@@ -404,6 +404,12 @@ def p_k_table(rows: list[dict], ks: Sequence[int] = (1, 2, 3, 4)) -> dict[str, l
     return {n: [_mean_se(v) for v in vs] for n, vs in per.items()}
 
 
+def way_to_perfect(table: dict[str, list[tuple[float, float, int]]], estimator: str, k: int = 3) -> float:
+    """(random - estimator) / (random - perfect) of the mean p_k: 0 a random ranking, 1 the perfect one."""
+    rnd, best, est = (table[n][k - 1][0] for n in ("random", "perfect", estimator))
+    return (rnd - est) / (rnd - best) if rnd != best else math.nan
+
+
 def _mean_se(values: list[float]) -> tuple[float, float, int]:
     if not values:
         return math.nan, math.nan, 0
@@ -547,6 +553,10 @@ def thesis_comparison(rows: list[dict], mission: str, experiment: str) -> list[s
                    f"{fmt(table['random'][0][0], 3)} for a random ranking and {fmt(table['perfect'][0][0], 3)} for "
                    f"the perfect one; at k = 4: {best} {fmt(table[best][3][0], 3)}, random "
                    f"{fmt(table['random'][3][0], 3)}, perfect {fmt(table['perfect'][3][0], 3)}.")
+        way = {e: way_to_perfect(table, e) for e in ESTIMATORS}
+        out.append("- p_3(30), the share of the way from the random ranking to the perfect one (the issue's target: "
+                   "at least 50 %): " + ", ".join(f"{e} {way[e]:.0%}" for e in ESTIMATORS if np.isfinite(way[e]))
+                   + f"; the best: {max((e for e in way if np.isfinite(way[e])), key=way.get, default='none')}.")
         return out
     if "params-mild" in kinds:
         sel = [r for r in rows if r["kind"] == "params-mild"]

@@ -365,3 +365,11 @@ def test_search_bases_come_from_the_committed_search_records(tmp_path):
     assert te.search_bests("shelter", records) == [("default-seed-0", "C", 5.0), ("random-seed-1", "D", 4.0),
                                                    ("default-seed-0-earlier", "B", 2.0)]
     assert te.search_bests("shelter", tmp_path / "missing.jsonl") == []
+
+
+def test_way_to_perfect_at_k_3():
+    table = {"random": [(0, 0, 1)] * 2 + [(0.2, 0.0, 10)], "perfect": [(0, 0, 1)] * 2 + [(-0.2, 0.0, 10)],
+             "dwis": [(0, 0, 1)] * 2 + [(0.1, 0.0, 10)], "dawis": [(0, 0, 1)] * 2 + [(-0.2, 0.0, 10)]}
+    assert te.way_to_perfect(table, "dwis") == pytest.approx(0.25)
+    assert te.way_to_perfect(table, "dawis") == pytest.approx(1.0)
+    assert te.way_to_perfect(table, "random") == 0.0
