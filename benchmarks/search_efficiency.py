@@ -7,14 +7,18 @@ covers every arm. The score that selected an FSM is biased (winner's curse), so 
 the search's own best-so-far FSM at each checkpoint (what it would return if stopped there,
 replayed from its log by `search_trajectory`), measured on the 30 fresh test seeds of
 `optimizer.search.fresh_seeds` (the same for every arm and disjoint from every search seed);
-test runs are cached in --runs-dir/test_scores.jsonl.
+test runs are cached in --runs-dir/test_scores.jsonl. Each finished search's trajectory and test
+curve also go to the committed benchmarks/results/search_efficiency_<scale>_searches.jsonl
+(`SearchRecords`), from which the tables and figures are built: the run directories are ignored by
+git, and a fresh checkout, which lacks them, still rebuilds every row.
 
 Arms (--scale full: 2500 steps, 20 robots, --runs 10):
     foraging-random:  from random starts, 5 search seeds, budget 2000: default, random, irace
     foraging-elite:   from elite 947, 5 seeds, budget 1000: default, random, dwis (plain top-k by
                       the point estimate, no invisible share), all, strict (accept only
                       race winners a one-sided paired t-test backs at 0.05), finalists (--finalists 2),
-                      copies (--drop-copies)
+                      copies (--drop-copies), diverse and random-diverse (--diversify 2; also in
+                      foraging-random)
     aggregation, shelter: from random starts, 3 seeds, budget 1000: default, random, irace
     <arm>-v2: the same arm without coupled replay (see V2_LOOP), the second full run
     <arm>-v1: the same arm with the loop of the first full run (see V1_LOOP; kept in the
