@@ -273,14 +273,19 @@ def finished(arm: str, out: Path) -> bool:
     return (out / "events.jsonl").exists() and '"event": "end"' in (out / "events.jsonl").read_text()
 
 
-def curve(traj: list[tuple[int, str]], points: list[int], mission: str, tests: TestScores,
-          pool: ProcessPoolExecutor) -> list[float | None]:
-    """Test score of the best-so-far FSM at each checkpoint (None before the first FSM)."""
+def best_so_far(traj: list[tuple[int, str]], points: list[int]) -> list[str | None]:
+    """The search's best FSM at each checkpoint (None before the first FSM)."""
     out = []
     for budget in points:
         seen = [fsm for used, fsm in traj if used <= budget]
-        out.append(tests.mean(mission, seen[-1], pool) if seen else None)
+        out.append(seen[-1] if seen else None)
     return out
+
+
+def curve(traj: list[tuple[int, str]], points: list[int], mission: str, tests: TestScores,
+          pool: ProcessPoolExecutor) -> list[float | None]:
+    """Test score of the best-so-far FSM at each checkpoint (None before the first FSM)."""
+    return [None if fsm is None else tests.mean(mission, fsm, pool) for fsm in best_so_far(traj, points)]
 
 
 def report(scale_name: str, scale: Scale, runs_dir: Path, pool: ProcessPoolExecutor, wall: dict[str, float],

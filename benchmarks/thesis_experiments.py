@@ -51,6 +51,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from benchmarks.prediction_quality import AGGREGATION, ELITES, SHELTER  # noqa: E402
+from benchmarks.search_efficiency import SearchRecords, best_so_far  # noqa: E402
 from estimators import (  # noqa: E402
     conformal_stretch,
     interval_coverage,
@@ -116,20 +117,15 @@ def search_bests(mission: str, search_records: Path = SEARCH_RECORDS) -> list[tu
     First every search's final best, best first by its score on the 30 test seeds; then, for more
     bases, the best each search held at an earlier checkpoint before its final one, best first.
     """
-    if not search_records.exists():
-        return []
-    records = {}
-    for line in search_records.read_text().splitlines():
-        r = json.loads(line)
-        if r["scenario"] == f"{mission}-random" and r["arm"] != "irace":
-            records[(r["arm"], r["seed"])] = r  # the last line of a search wins
+    records = {(arm, seed): r for (scenario, arm, seed), r in SearchRecords(search_records).records.items()
+               if scenario == f"{mission}-random" and arm != "irace"}
     finals, earlier = [], []
     for (arm, seed), r in sorted(records.items()):
         held = []  # (FSM, test score) of the best-so-far at each checkpoint, first to last, distinct
-        for point, score in zip(r["checkpoints"], r["test_curve"], strict=True):
-            seen = [fsm for used, fsm in r["trajectory"] if used <= point]
-            if seen and score is not None and (not held or held[-1][0] != seen[-1]):
-                held.append((seen[-1], float(score)))
+        bests = best_so_far([tuple(p) for p in r["trajectory"]], r["checkpoints"])
+        for fsm, score in zip(bests, r["test_curve"], strict=True):
+            if fsm is not None and score is not None and (not held or held[-1][0] != fsm):
+                held.append((fsm, float(score)))
         if held:
             finals.append((f"{arm}-seed-{seed}", *held[-1]))
         if len(held) > 1:

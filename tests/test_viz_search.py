@@ -17,7 +17,7 @@ from sim.trace import TraceSet
 from tests.rrd_reader import load_blueprint, load_rrd
 from tests.test_viz import FSM3, hand_trace, shown_entities
 from viz import SearchRecorder, close_recording, open_recording
-from viz.search import PLOT_H, PLOT_W, SCATTER_BOUNDS
+from viz.plots import PLOT_H, PLOT_W, SCATTER_BOUNDS
 
 # Tiny but real: a population start (with drops), sideways moves, two restarts (patience 1), an
 # improvement, a no-move, complete measurements of visible candidates, test scores; then the budget ends.

@@ -47,7 +47,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from viz.blueprints import search_blueprint
-from viz.plots import PLOT_H, PLOT_W, SCATTER_BOUNDS, log_framed_scatter  # noqa: F401 (PLOT_*: the frame's size)
+from viz.plots import SCATTER_BOUNDS, log_framed_scatter
 from viz.run import Timelines, record_run
 
 if TYPE_CHECKING:
