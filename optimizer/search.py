@@ -27,14 +27,17 @@ it, takes completed runs from disk, and reaches the same result as an uninterrup
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import hashlib
 import json
 import os
 import shutil
+import signal
+import threading
 import time
 import tomllib
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import Executor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -217,6 +220,29 @@ def fresh_seeds(n: int) -> list[int]:
 # Persistence: completed runs and the event log
 
 
+@contextlib.contextmanager
+def _ctrl_c_deferred() -> Iterator[None]:
+    """Hold a Ctrl-C (SIGINT) until the block is done, then raise it: a run is stored whole or not at all.
+
+    A KeyboardInterrupt inside numpy's zip writer made the writer's cleanup raise a ValueError in its
+    place, so the CLI printed a traceback instead of its resume hint. Only the main thread can set a
+    signal handler; elsewhere the block runs as it is.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    caught: list[tuple[int, Any]] = []
+    previous = signal.signal(signal.SIGINT, lambda signum, frame: caught.append((signum, frame)))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    if caught and callable(previous):
+        previous(*caught[0])  # Python's default handler raises KeyboardInterrupt here
+    elif caught and previous == signal.SIG_DFL:
+        signal.raise_signal(signal.SIGINT)
+
+
 class RunStore:
     """Completed runs on disk: every score in `scores.jsonl` (appended, flushed), traces in `runs/<key>/<seed>.npz`.
 
@@ -266,6 +292,10 @@ class RunStore:
         return (self.key(fsm_text), seed) in self._replayed
 
     def put(self, fsm_text: str, seed: int, trace: Trace, keep_trace: bool = True, replayed: bool = False) -> None:
+        with _ctrl_c_deferred():
+            self._put(fsm_text, seed, trace, keep_trace, replayed)
+
+    def _put(self, fsm_text: str, seed: int, trace: Trace, keep_trace: bool, replayed: bool) -> None:
         if replayed:  # the score line first: a kill before the trace is written loses only the trace, which
             self._append(fsm_text, seed, trace.score, replayed)  # `_Measurer.traces` simulates (identical)
         if keep_trace:
