@@ -69,6 +69,8 @@ RANKER_OPTIONS: dict[str, dict[str, Any]] = {  # arm name -> SearchConfig option
     "copies": {"drop_copies": True},  # the default, dropping a candidate whose runs are the current's, bit for bit
     "diverse": {"diversify": 2},  # the default, restarting from new random designs every other restart (first)
     "random-diverse": {"estimator": "random", "invisible_slots": 3, "diversify": 2},
+    "structural": {"mix": "structural"},  # the default, drawing add_state and change_behaviour 3x as often
+    "random-structural": {"estimator": "random", "invisible_slots": 3, "mix": "structural"},
 }
 # The loop of the first full run (up to commit bd1344d): visible candidates ranked by expected
 # gain, any accepted improvement reset --patience, restarts from one perturbation. Its arms are kept as
@@ -104,14 +106,17 @@ class Scale:
 SCALES = {
     "full": Scale(2500, 20, 10, 30, (
         Scenario("foraging-random", "foraging", 2000, 5, ("default", "random", "irace", "diverse", "random-diverse",
+                                                                 "structural", "random-structural",
                                                                  "default-v2", "random-v2")),
         Scenario("foraging-elite", "foraging", 1000, 5, ("default", "random", "dwis", "all", "strict", "finalists",
-                                                         "copies", "diverse", "random-diverse", "default-v2",
+                                                         "copies", "diverse", "random-diverse", "structural",
+                                                         "random-structural", "default-v2",
                                                          "random-v2", "dwis-v2", "all-v2"),
                  ELITE_947),
-        Scenario("aggregation-random", "aggregation", 1000, 3, ("default", "random", "irace", "default-v2",
-                                                                "random-v2")),
-        Scenario("shelter-random", "shelter", 1000, 3, ("default", "random", "irace", "default-v2", "random-v2")),
+        Scenario("aggregation-random", "aggregation", 1000, 3, ("default", "random", "irace", "structural",
+                                                                "random-structural", "default-v2", "random-v2")),
+        Scenario("shelter-random", "shelter", 1000, 3, ("default", "random", "irace", "structural",
+                                                            "random-structural", "default-v2", "random-v2")),
     )),
     "small": Scale(400, 20, 4, 10, (
         Scenario("foraging-random", "foraging", 120, 2, ("default", "random")),

@@ -21,6 +21,7 @@ from rich.text import Text
 
 from optimizer.cli._common import console, err_console, make_executor, parse_key_value, print_json
 from optimizer.cli._viz import SEARCH_APPLICATION_ID, ConnectOption, RrdOption, SpawnOption, chain, cli_recording
+from optimizer.mutations import MIXES
 from optimizer.search import SearchConfig, read_config, search
 from sim.errors import PfsmError
 
@@ -118,7 +119,7 @@ def search_command(
     robots: Annotated[int, typer.Option(help="Robots per run.")] = _D["robots"],
     option: Annotated[list[str] | None, typer.Option("--option", "-o", help="Estimator option KEY=VALUE "
                                                      "(repeat), e.g. -o gamma=0.95")] = None,
-    mix: Annotated[str, typer.Option(help="Mutation operator mix: all, kuckling, thesis-params, thesis-removal.")]
+    mix: Annotated[str, typer.Option(help=f"Mutation operator mix: {', '.join(MIXES)}.")]
     = _D["mix"],
     max_states: Annotated[int, typer.Option("--max-states", help="Most states a design may have.")] = _D["max_states"],
     patience: Annotated[int, typer.Option(help="Stop (or restart) after this many iterations without progress; "
