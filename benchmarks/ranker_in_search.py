@@ -10,6 +10,8 @@ benchmarks/runs/search_efficiency/full). Two questions:
 2. **Where real improvements come from.** For every accepted improvement, the gain on the seeds that
    selected it against the gain on the fresh seeds of the next epoch (the `baseline`), by mutation
    operator and slot. Fresh gains are unbiased; a selected gain without a fresh one is the winner's curse.
+   Per slot (each arm) and per mutation operator (every arm of a scenario pooled): the candidates raced,
+   the runs they cost and the fresh gain their accepted improvements bought per 100 of those runs.
 
     .venv/bin/python benchmarks/ranker_in_search.py            # writes benchmarks/results/ranker_in_search.txt
 """
@@ -29,12 +31,20 @@ HERE = Path(__file__).parent
 PREDICTIONS = ("expected_gain", "p_improve", "delta")
 
 
-def read_search(path: Path) -> tuple[list[dict], list[dict], dict[str, dict[str, float]]]:
+Costs = dict[str, dict[str, dict[str, float]]]  # "slot" or "operator" -> its name -> raced, runs, replayed
+
+
+def operator_of(label: str) -> str:
+    return label.split(":")[0]
+
+
+def read_search(path: Path) -> tuple[list[dict], list[dict], Costs]:
     """(visible candidates with prediction and first-stage gain, accepted improvements with both gains,
-    per slot the candidates raced and the runs they cost)."""
+    per slot and per mutation operator the candidates raced and the runs they cost)."""
     raced: list[dict] = []
     accepted: list[dict] = []
-    slots: dict[str, dict[str, float]] = defaultdict(lambda: {"raced": 0, "runs": 0, "replayed": 0})
+    costs: Costs = {group: defaultdict(lambda: {"raced": 0, "runs": 0, "replayed": 0})
+                    for group in ("slot", "operator")}
     current: list[float] | None = None
     last: dict[str, list[float]] = {}
     chosen: dict[str, tuple[str, dict]] = {}
@@ -49,9 +59,10 @@ def read_search(path: Path) -> tuple[list[dict], list[dict], dict[str, dict[str,
                 current = e["scores"]
             if e["role"] == "candidate":
                 first_stage = e["runs"] if first_stage is None else first_stage
-                slots[e["slot"]]["runs"] += e["new_runs"]
-                slots[e["slot"]]["replayed"] += e.get("replayed", 0)  # read off the current's traces: free
-                slots[e["slot"]]["raced"] += e["runs"] == first_stage
+                for group, name in (("slot", e["slot"]), ("operator", operator_of(e["label"]))):
+                    costs[group][name]["runs"] += e["new_runs"]
+                    costs[group][name]["replayed"] += e.get("replayed", 0)  # read off the current's traces: free
+                    costs[group][name]["raced"] += e["runs"] == first_stage
             if e["role"] == "candidate" and e["fsm"] in chosen and e["runs"] == first_stage:
                 slot, cand = chosen.pop(e["fsm"])
                 if slot == "visible" and current is not None:
@@ -66,13 +77,13 @@ def read_search(path: Path) -> tuple[list[dict], list[dict], dict[str, dict[str,
             if e["improved"]:
                 pending = e
         elif kind == "baseline" and pending is not None:
-            accepted.append({"operator": pending["label"].split(":")[0], "slot": pending["slot"],
+            accepted.append({"operator": operator_of(pending["label"]), "slot": pending["slot"],
                              "selected": pending["mean"] - pending["current_mean"],
                              "fresh": e["mean"] - pending["current_mean"]})
             pending = None
         elif kind in ("population", "restart"):
             current = last[e["fsm"]]
-    return raced, accepted, slots
+    return raced, accepted, costs
 
 
 def spearman_ci(x: np.ndarray, y: np.ndarray, rng: np.random.Generator, n_boot: int = 2000) -> tuple[float, float,
@@ -96,7 +107,9 @@ def main() -> None:
              "(Spearman rho [95% bootstrap])"]
     operators: dict[tuple[str, str], list[dict]] = defaultdict(list)
     slot_rows: list[tuple[str, str, str, dict]] = []
+    operator_rows: list[tuple[str, str, dict]] = []
     for scenario in sorted(p for p in args.runs_dir.iterdir() if p.is_dir()):
+        by_operator: dict[str, dict[str, float]] = defaultdict(lambda: defaultdict(float))
         for arm in sorted(p for p in scenario.iterdir() if p.is_dir()):
             logs = [p / "events.jsonl" for p in sorted(arm.glob("seed-*"))
                     if (p / "events.jsonl").exists() and '"event": "end"' in (p / "events.jsonl").read_text()]
@@ -108,12 +121,14 @@ def main() -> None:
                 r, a, costs = read_search(log)
                 raced += r
                 accepted += a
-                for slot, stats in costs.items():
-                    for key, value in stats.items():
-                        slots[slot][key] += value
+                for group, pooled in (("slot", slots), ("operator", by_operator)):
+                    for name, stats in costs[group].items():
+                        for key, value in stats.items():
+                            pooled[name][key] += value
             for a in accepted:
-                slots[a["slot"]]["accepted"] += 1
-                slots[a["slot"]]["gain"] += a["fresh"]
+                for pooled, name in ((slots, a["slot"]), (by_operator, a["operator"])):
+                    pooled[name]["accepted"] += 1
+                    pooled[name]["gain"] += a["fresh"]
             slot_rows += [(scenario.name, arm.name, slot, {k: int(v) if k != "gain" else v for k, v in s.items()})
                           for slot, s in sorted(slots.items()) if s["raced"]]
             for a in accepted:
@@ -128,6 +143,8 @@ def main() -> None:
                 cells.append(f"{key} {rho:+.2f} [{lo:+.2f}, {hi:+.2f}]")
             lines.append(f"{scenario.name:20s} {arm.name:11s} n={len(rows):4d} ({len(logs)} searches): "
                          + "; ".join(cells))
+        operator_rows += [(scenario.name, op, s) for op, s in
+                          sorted(by_operator.items(), key=lambda kv: -kv[1]["gain"] / max(kv[1]["runs"], 1))]
     lines.append("\n# 2. accepted improvements, every arm: mean gain over the current on the selecting seeds "
                  "and on the next epoch's fresh seeds, by operator")
     for (scenario, op), rows in sorted(operators.items()):
@@ -142,6 +159,11 @@ def main() -> None:
         lines.append(f"{scenario:20s} {arm:11s} {slot:10s} raced {s['raced']:5d} runs {s['runs']:6d} "
                      f"(+{s['replayed']:4d} replayed) accepted "
                      f"{s['accepted']:4d} fresh gain per 100 runs {100 * s['gain'] / max(s['runs'], 1):+10.3f}")
+    lines.append("\n# 4. by mutation operator, every arm of a scenario pooled, best first: candidates raced, runs "
+                 "they cost, improvements accepted, and the fresh gain those bought per 100 runs of the operator")
+    for scenario, op, s in operator_rows:
+        lines.append(f"{scenario:20s} {op:24s} raced {int(s['raced']):5d} runs {int(s['runs']):6d} accepted "
+                     f"{int(s['accepted']):4d} fresh gain per 100 runs {100 * s['gain'] / max(s['runs'], 1):+10.3f}")
     text = "\n".join(lines) + "\n"
     print(text)
     args.out.write_text(text)

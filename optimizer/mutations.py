@@ -341,8 +341,9 @@ MIXES: dict[str, dict[str, float]] = {
     "thesis-removal": {"remove_state": 1.0},
     "kuckling": {name: 1.0 for name in OPERATORS if name != "vary_params"},
     "all": {name: 1.0 for name in OPERATORS},
-    # every operator, with the two that bought the most fresh-seed score per run in every mission of the
-    # fourth full benchmark (benchmarks/ranker_in_search.py, section 4) drawn three times as often
+    # every operator, add_state and change_behaviour drawn three times as often: in every mission of the
+    # fourth full benchmark one of them bought the most fresh-seed score per run and both were in the top 5
+    # (benchmarks/ranker_in_search.py, section 4)
     "structural": {name: 3.0 if name in ("add_state", "change_behaviour") else 1.0 for name in OPERATORS},
 }
 

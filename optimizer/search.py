@@ -31,6 +31,7 @@ import contextlib
 import dataclasses
 import hashlib
 import json
+import math
 import os
 import shutil
 import signal
@@ -207,6 +208,11 @@ class SearchResult:
     accepted: int
     reason: str  # why the search stopped
     estimator: str
+    # the estimator's track record in this search: Spearman between the predicted gain of the candidates it
+    # put in the race and their measured gain on the race's first stage (every raced candidate reaches it:
+    # no survival bias); None when fewer than 3 candidates or a constant side
+    ranker_spearman: float | None = None
+    ranker_candidates: int = 0
 
 
 def fresh_seeds(n: int) -> list[int]:
@@ -465,6 +471,7 @@ class _Entry:
     scores: np.ndarray = field(default_factory=lambda: np.zeros(0))
     dropped: bool = False
     variant: Variant | None = None  # a neighbour of the current: its runs may be replayed (sim.replay)
+    predicted: float | None = None  # the ranker's predicted gain over the current (its visible slots)
 
 
 class _Search:
@@ -480,6 +487,7 @@ class _Search:
         self.iteration = 0
         self._twin: tuple[FSM, dict[int, Trace]] | None = None  # the current FSM and its run of each seed
         self._draws: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # transition draws of the current seeds
+        self.track: list[tuple[float, float]] = []  # (predicted, first-stage measured) gain of ranked candidates
 
     def _epoch_seeds(self, epoch: int) -> list[int]:
         """The common seeds of an epoch: the next --runs children of the search's seed sequence."""
@@ -574,10 +582,13 @@ class _Search:
         """
         c = self.c
         alive = list(entries)
-        for n in race_stages(c.runs, c.race_first):
+        for stage, n in enumerate(race_stages(c.runs, c.race_first)):
             if reference is not None:  # the start's race always finishes: there is nothing to report before
                 self._check_time()
             self._measure(alive, n, role)
+            if stage == 0 and reference is not None:
+                self.track += [(e.predicted, float(np.mean(e.scores - reference[:n])))
+                               for e in alive if e.predicted is not None]
             if n == c.runs:
                 break
             if reference is None:  # a population race: the leader is the reference; equal score vectors
@@ -748,7 +759,8 @@ class _Search:
             self.log.emit({"event": "neighbourhood", "iteration": self.iteration, "ranker": c.estimator,
                            "rank_by": c.rank_by, "candidates": info, "chosen": [i for i, _ in chosen],
                            "slots": [s for _, s in chosen]})
-            entries = [_Entry(variants[i].fsm, info[i]["fsm"], variants[i].label, slot, variant=variants[i])
+            entries = [_Entry(variants[i].fsm, info[i]["fsm"], variants[i].label, slot, variant=variants[i],
+                              predicted=info[i]["delta"] if slot == "visible" else None)
                        for i, slot in chosen]
             survivors = self._race(entries, "candidate", scores) if entries else []
             winner = max(survivors, key=lambda e: e.scores.mean(), default=None)  # first of equals
@@ -884,6 +896,15 @@ class _Search:
                 fsm = found[0].fsm
         return fsm
 
+    def _track_spearman(self) -> float | None:
+        from estimators import spearman
+
+        if len(self.track) < 3:
+            return None
+        predicted, measured = np.array(self.track).T
+        rho = spearman(measured, predicted)
+        return None if math.isnan(rho) else rho
+
     def _finish(self, reason: str) -> SearchResult:
         """Score the start and the best on the test seeds; log `end` (or `paused`, which a resume drops)."""
         c = self.c
@@ -903,7 +924,8 @@ class _Search:
             start_fsm=emit_fsm(self.start[0]), start_mean=float(self.start[1].mean()),
             start_test_mean=tests["start"], budget_used=self.m.budget_used, test_runs_used=self.m.test_used,
             replayed_runs=self.m.replayed,
-            iterations=self.iteration, accepted=self.accepted, reason=reason, estimator=c.estimator)
+            iterations=self.iteration, accepted=self.accepted, reason=reason, estimator=c.estimator,
+            ranker_spearman=self._track_spearman(), ranker_candidates=len(self.track))
         if reason == "time limit":
             self.log.emit({"event": "paused", "tests": events, **dataclasses.asdict(result)})
         else:

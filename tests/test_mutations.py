@@ -122,6 +122,17 @@ def test_neighbourhoods_are_distinct_valid_and_deterministic(fsm, mix):
         assert variant.label.split(":")[0] in OPERATORS
 
 
+def test_structural_mix_draws_add_state_and_change_behaviour_three_times_as_often():
+    # 11 operators: weight 3 + 3 of 9 + 3 + 3 = 40% of the draws (all: 2 of 11 = 18%)
+    def share(mix: str) -> float:
+        labels = [v.label.split(":")[0] for seed in range(20)
+                  for v in neighbourhood(ELITES[1], np.random.default_rng(seed), 30, mix=mix)]
+        return np.mean([label in ("add_state", "change_behaviour") for label in labels])
+
+    assert 0.33 < share("structural") < 0.47
+    assert 0.12 < share("all") < 0.26
+
+
 def test_neighbourhood_bad_mix():
     with pytest.raises(PfsmError, match="unknown operator mix 'nope'"):
         neighbourhood(ELITES[1], np.random.default_rng(0), mix="nope")

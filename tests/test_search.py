@@ -418,6 +418,21 @@ def test_slots_rank_visible_candidates_by_rank_by_and_keep_a_share_for_the_invis
     assert raced_slots <= {"visible", "invisible"} and raced_slots
 
 
+def test_the_ranker_track_record_is_the_spearman_of_its_candidates_first_stage_gains(tmp_path):
+    from benchmarks.ranker_in_search import read_search
+    from estimators import spearman
+
+    config = SearchConfig(**{**SMALL, "budget": 120, "steps": 150, "top_k": 3, "invisible_slots": 1,
+                             "neighbours": 10})
+    result = search(config, tmp_path)
+    raced, _, _ = read_search(tmp_path / "events.jsonl")  # the benchmark's own reading of the log
+    assert result.ranker_candidates == len(raced) >= 3
+    rho = spearman([r["gain"] for r in raced], [r["delta"] for r in raced])
+    assert result.ranker_spearman == pytest.approx(rho) and not np.isnan(rho)
+    assert events(tmp_path)[-1]["ranker_spearman"] == result.ranker_spearman
+    assert search(SearchConfig(**{**SMALL, "estimator": "random"}), tmp_path / "r").ranker_candidates == 0
+
+
 @pytest.mark.parametrize(("rank_by", "best_first"), [("estimate", True), ("ei", False)])
 def test_rank_by_picks_its_own_key(tmp_path, monkeypatch, rank_by, best_first):
     """Predictions where the point delta and the expected gain disagree: each --rank-by follows its own."""

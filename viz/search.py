@@ -58,6 +58,17 @@ Simulate = Callable[..., Any]  # sim.simulate's signature: (fsm, mission, seed, 
 _OLD, _NEW = (110, 150, 200), (255, 140, 0)
 
 
+def _track_record(event: dict[str, Any]) -> str:
+    """The ranker's Spearman in this search (optimizer.search.SearchResult), a paragraph; empty without one."""
+    n = event.get("ranker_candidates", 0)
+    if not n:
+        return ""
+    rho = event.get("ranker_spearman")
+    return (f"Ranker track record: Spearman {'undefined' if rho is None else f'{rho:+.2f}'} between the predicted "
+            f"and the first-stage measured gain of the {n} candidates it put in the race (0: no better than a "
+            f"random order).\n\n")
+
+
 def _fmt(x: float | None) -> str:
     return "-" if x is None else f"{x:.6g}"
 
@@ -381,6 +392,7 @@ class SearchRecorder:
             f"| best | {event['best_mean']:.6g} | {_fmt(event['best_test_mean'])} |\n"
             f"| start | {event['start_mean']:.6g} | {_fmt(event['start_test_mean'])} |\n\n"
             f"The gap between the columns is the selection bias: the search seeds chose the FSM.\n\n"
+            f"{_track_record(event)}"
             f"best: `{event['best_fsm']}`\n\nstart: `{event['start_fsm']}`", media_type="text/markdown"))
 
     # -- the estimate-vs-measured scatter ---------------------------------------------------------
