@@ -19,6 +19,9 @@ Arms (--scale full: 2500 steps, 20 robots, --runs 10):
                       race winners a one-sided paired t-test backs at 0.05), finalists (--finalists 2),
                       copies (--drop-copies), diverse and random-diverse (--diversify 2; also in
                       foraging-random)
+    every scenario:   structural and random-structural (--mix structural: add_state and
+                      change_behaviour drawn 3x as often), ranker-dawis (--estimator dawis), visible1
+                      (--invisible-slots 5: one visible slot of the 6)
     aggregation, shelter: from random starts, 3 seeds, budget 1000: default, random, irace
     <arm>-v2: the same arm without coupled replay (see V2_LOOP), the second full run
     <arm>-v1: the same arm with the loop of the first full run (see V1_LOOP; kept in the
@@ -69,6 +72,8 @@ RANKER_OPTIONS: dict[str, dict[str, Any]] = {  # arm name -> SearchConfig option
     "copies": {"drop_copies": True},  # the default, dropping a candidate whose runs are the current's, bit for bit
     "diverse": {"diversify": 2},  # the default, restarting from new random designs every other restart (first)
     "random-diverse": {"estimator": "random", "invisible_slots": 3, "diversify": 2},
+    "ranker-dawis": {"estimator": "dawis"},  # the default, with the discounting-aware D_WIS ranking its visible slots
+    "visible1": {"invisible_slots": 5},  # the default, with one visible slot of the 6 instead of 2
     "structural": {"mix": "structural"},  # the default, drawing add_state and change_behaviour 3x as often
     "random-structural": {"estimator": "random", "invisible_slots": 3, "mix": "structural"},
 }
@@ -106,17 +111,19 @@ class Scale:
 SCALES = {
     "full": Scale(2500, 20, 10, 30, (
         Scenario("foraging-random", "foraging", 2000, 5, ("default", "random", "irace", "diverse", "random-diverse",
-                                                                 "structural", "random-structural",
+                                                                 "structural", "random-structural", "ranker-dawis", "visible1",
                                                                  "default-v2", "random-v2")),
         Scenario("foraging-elite", "foraging", 1000, 5, ("default", "random", "dwis", "all", "strict", "finalists",
                                                          "copies", "diverse", "random-diverse", "structural",
-                                                         "random-structural", "default-v2",
+                                                         "random-structural", "ranker-dawis", "visible1", "default-v2",
                                                          "random-v2", "dwis-v2", "all-v2"),
                  ELITE_947),
         Scenario("aggregation-random", "aggregation", 1000, 3, ("default", "random", "irace", "structural",
-                                                                "random-structural", "default-v2", "random-v2")),
+                                                                "random-structural", "ranker-dawis", "visible1", "default-v2",
+                                                                "random-v2")),
         Scenario("shelter-random", "shelter", 1000, 3, ("default", "random", "irace", "structural",
-                                                            "random-structural", "default-v2", "random-v2")),
+                                                            "random-structural", "ranker-dawis", "visible1", "default-v2",
+                                                            "random-v2")),
     )),
     "small": Scale(400, 20, 4, 10, (
         Scenario("foraging-random", "foraging", 120, 2, ("default", "random")),

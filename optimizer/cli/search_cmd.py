@@ -193,9 +193,9 @@ def search_command(
                   f"stopped: {result.reason}; log in {out_dir}/events.jsonl", highlight=False)
     if result.ranker_candidates:
         rho = "undefined" if result.ranker_spearman is None else f"{result.ranker_spearman:+.2f}"
-        console.print(f"ranker track record: Spearman {rho} between the predicted and the first-stage measured gain "
-                      f"of the {result.ranker_candidates} candidates it put in the race (0: no better than a random "
-                      f"order)", highlight=False)
+        console.print(f"ranker track record: Spearman {rho} of predicted against first-stage measured gain over its "
+                      f"{result.ranker_candidates} raced candidates (0: no better than a random order)",
+                      highlight=False)
     console.print(f"in ARGoS: pfsm export argos -m {cfg.mission} -o {cfg.mission}.argos, then", highlight=False)
     console.print(f"  {argos}", highlight=False, soft_wrap=True)
     if result.reason == "time limit":
