@@ -75,7 +75,7 @@ MISSIONS = ("foraging", "aggregation", "shelter")
 KINDS = {"prediction": ("params-mild", "removal", "behaviour", "transition"), "local-search": ("neighbourhood",)}
 #: the thesis's estimators, the seed documents' (wis, pwis) and rdwis (D_WIS with record-weighted states), each with its
 #: bootstrap interval
-ESTIMATORS = ("naive", "wis", "pwis", "dwis", "dawis", "rdwis", "ire", "pdis", "cwpdis", "model", "mis")
+ESTIMATORS = ("naive", "wis", "pwis", "dwis", "dawis", "rdwis", "ire", "pdis", "cwpdis", "model", "dr", "wdr", "mis")
 SEARCH_RECORDS = ROOT / "benchmarks/results/search_efficiency_full_searches.jsonl"  # committed
 MIN_ACTIVE = 3  # prediction bases of aggregation and shelter: states robots occupy in the base's traces
 # The reference system (ARGoS), issue 10: within-base Spearman averaged over the 8 elites, NSE medians
