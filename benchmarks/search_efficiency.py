@@ -108,22 +108,19 @@ class Scale:
     options: dict[str, Any] = field(default_factory=dict)
 
 
+FIFTH_RUN_ARMS = ("structural", "random-structural", "ranker-dawis", "visible1")  # every scenario
 SCALES = {
     "full": Scale(2500, 20, 10, 30, (
         Scenario("foraging-random", "foraging", 2000, 5, ("default", "random", "irace", "diverse", "random-diverse",
-                                                                 "structural", "random-structural", "ranker-dawis", "visible1",
-                                                                 "default-v2", "random-v2")),
+                                                           *FIFTH_RUN_ARMS, "default-v2", "random-v2")),
         Scenario("foraging-elite", "foraging", 1000, 5, ("default", "random", "dwis", "all", "strict", "finalists",
-                                                         "copies", "diverse", "random-diverse", "structural",
-                                                         "random-structural", "ranker-dawis", "visible1", "default-v2",
-                                                         "random-v2", "dwis-v2", "all-v2"),
+                                                         "copies", "diverse", "random-diverse", *FIFTH_RUN_ARMS,
+                                                         "default-v2", "random-v2", "dwis-v2", "all-v2"),
                  ELITE_947),
-        Scenario("aggregation-random", "aggregation", 1000, 3, ("default", "random", "irace", "structural",
-                                                                "random-structural", "ranker-dawis", "visible1", "default-v2",
-                                                                "random-v2")),
-        Scenario("shelter-random", "shelter", 1000, 3, ("default", "random", "irace", "structural",
-                                                            "random-structural", "ranker-dawis", "visible1", "default-v2",
-                                                            "random-v2")),
+        Scenario("aggregation-random", "aggregation", 1000, 3, ("default", "random", "irace", *FIFTH_RUN_ARMS,
+                                                                "default-v2", "random-v2")),
+        Scenario("shelter-random", "shelter", 1000, 3, ("default", "random", "irace", *FIFTH_RUN_ARMS,
+                                                        "default-v2", "random-v2")),
     )),
     "small": Scale(400, 20, 4, 10, (
         Scenario("foraging-random", "foraging", 120, 2, ("default", "random")),
