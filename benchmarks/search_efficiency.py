@@ -21,7 +21,8 @@ Arms (--scale full: 2500 steps, 20 robots, --runs 10):
                       foraging-random)
     every scenario:   structural and random-structural (--mix structural: add_state and
                       change_behaviour drawn 3x as often), ranker-dawis (--estimator dawis), visible1
-                      (--invisible-slots 5: one visible slot of the 6)
+                      (--invisible-slots 5: one visible slot of the 6), invisible-dr
+                      (--invisible-ranker dr)
     aggregation, shelter: from random starts, 3 seeds, budget 1000: default, random, irace
     <arm>-v2: the same arm without coupled replay (see V2_LOOP), the second full run
     <arm>-v1: the same arm with the loop of the first full run (see V1_LOOP; kept in the
@@ -73,6 +74,7 @@ RANKER_OPTIONS: dict[str, dict[str, Any]] = {  # arm name -> SearchConfig option
     "diverse": {"diversify": 2},  # the default, restarting from new random designs every other restart (first)
     "random-diverse": {"estimator": "random", "invisible_slots": 3, "diversify": 2},
     "ranker-dawis": {"estimator": "dawis"},  # the default, with the discounting-aware D_WIS ranking its visible slots
+    "invisible-dr": {"invisible_ranker": "dr"},  # the default, its invisible share ranked by doubly robust IS
     "visible1": {"invisible_slots": 5},  # the default, with one visible slot of the 6 instead of 2
     "structural": {"mix": "structural"},  # the default, drawing add_state and change_behaviour 3x as often
     "random-structural": {"estimator": "random", "invisible_slots": 3, "mix": "structural"},
@@ -108,7 +110,7 @@ class Scale:
     options: dict[str, Any] = field(default_factory=dict)
 
 
-FIFTH_RUN_ARMS = ("structural", "random-structural", "ranker-dawis", "visible1")  # every scenario
+FIFTH_RUN_ARMS = ("structural", "random-structural", "ranker-dawis", "visible1", "invisible-dr")  # every scenario
 SCALES = {
     "full": Scale(2500, 20, 10, 30, (
         Scenario("foraging-random", "foraging", 2000, 5, ("default", "random", "irace", "diverse", "random-diverse",
