@@ -27,15 +27,13 @@ from pathlib import Path
 import numpy as np
 from scipy.stats import spearmanr
 
+from optimizer.mutations import operator_of
+
 HERE = Path(__file__).parent
 PREDICTIONS = ("expected_gain", "p_improve", "delta")
 
 
 Costs = dict[str, dict[str, dict[str, float]]]  # "slot" or "operator" -> its name -> raced, runs, replayed
-
-
-def operator_of(label: str) -> str:
-    return label.split(":")[0]
 
 
 def read_search(path: Path) -> tuple[list[dict], list[dict], Costs]:

@@ -348,6 +348,11 @@ MIXES: dict[str, dict[str, float]] = {
 }
 
 
+def operator_of(label: str) -> str:
+    """The operator that made a neighbour, from its label (`neighbourhood` writes "operator: what it did")."""
+    return label.split(":")[0]
+
+
 def neighbourhood(
     fsm: FSM, rng: np.random.Generator, size: int = 30, *,
     mix: Mapping[str, float] | str = "all", context: MutationContext | None = None, max_tries: int | None = None,

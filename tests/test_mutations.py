@@ -16,6 +16,7 @@ from optimizer.mutations import (
     MutationContext,
     is_valid_design,
     neighbourhood,
+    operator_of,
     reachable,
     transition_activity,
     vary_params,
@@ -119,13 +120,13 @@ def test_neighbourhoods_are_distinct_valid_and_deterministic(fsm, mix):
         assert 1 <= len(a) <= fsm.n_states
     for variant in a:
         _check_variant(fsm, variant)
-        assert variant.label.split(":")[0] in OPERATORS
+        assert operator_of(variant.label) in OPERATORS
 
 
 def test_structural_mix_draws_add_state_and_change_behaviour_three_times_as_often():
     # 11 operators: weight 3 + 3 of 9 + 3 + 3 = 40% of the draws (all: 2 of 11 = 18%)
     def share(mix: str) -> float:
-        labels = [v.label.split(":")[0] for seed in range(20)
+        labels = [operator_of(v.label) for seed in range(20)
                   for v in neighbourhood(ELITES[1], np.random.default_rng(seed), 30, mix=mix)]
         return np.mean([label in ("add_state", "change_behaviour") for label in labels])
 
