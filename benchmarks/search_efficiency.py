@@ -22,7 +22,8 @@ Arms (--scale full: 2500 steps, 20 robots, --runs 10):
     every scenario:   structural and random-structural (--mix structural: add_state and
                       change_behaviour drawn 3x as often), ranker-dawis (--estimator dawis), visible1
                       (--invisible-slots 5: one visible slot of the 6), invisible-dr
-                      (--invisible-ranker dr)
+                      (--invisible-ranker dr), param-twins (--replay-params: a parameter
+                      change the runs could not tell is read off the current's traces)
     aggregation, shelter: from random starts, 3 seeds, budget 1000: default, random, irace
     <arm>-v2: the same arm without coupled replay (see V2_LOOP), the second full run
     <arm>-v1: the same arm with the loop of the first full run (see V1_LOOP; kept in the
@@ -78,6 +79,7 @@ RANKER_OPTIONS: dict[str, dict[str, Any]] = {  # arm name -> SearchConfig option
     "visible1": {"invisible_slots": 5},  # the default, with one visible slot of the 6 instead of 2
     "structural": {"mix": "structural"},  # the default, drawing add_state and change_behaviour 3x as often
     "random-structural": {"estimator": "random", "invisible_slots": 3, "mix": "structural"},
+    "param-twins": {"replay_params": True},  # the default, reading off parameter changes the runs cannot tell
 }
 # The loop of the first full run (up to commit bd1344d): visible candidates ranked by expected
 # gain, any accepted improvement reset --patience, restarts from one perturbation. Its arms are kept as
@@ -110,7 +112,8 @@ class Scale:
     options: dict[str, Any] = field(default_factory=dict)
 
 
-FIFTH_RUN_ARMS = ("structural", "random-structural", "ranker-dawis", "visible1", "invisible-dr")  # every scenario
+FIFTH_RUN_ARMS = ("structural", "random-structural", "ranker-dawis", "visible1", "invisible-dr",  # every scenario
+                  "param-twins")  # (param-twins: the sixth run)
 SCALES = {
     "full": Scale(2500, 20, 10, 30, (
         Scenario("foraging-random", "foraging", 2000, 5, ("default", "random", "irace", "diverse", "random-diverse",

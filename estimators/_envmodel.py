@@ -36,7 +36,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from sim.fsm import FSM, Behaviour, State
+from sim.fsm import FSM, State
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
@@ -48,17 +48,8 @@ LAMBDA_BYTES = 64e6  # memory for the stored value functions of one chunk of tar
 
 
 def module_key(state: State) -> ModuleKey:
-    """The behaviour module a state runs, as the simulator sees it: (code, parameter or -1).
-
-    Attraction and repulsion strengths are truncated to integers as AutoMoDe stores them, so 4.47
-    and 4.9 are the same module; exploration keeps its integer rwm.
-    """
-    b = state.behaviour
-    if b is Behaviour.EXPLORATION:
-        return int(b), int(state.param)
-    if b in (Behaviour.ATTRACTION, Behaviour.REPULSION):
-        return int(b), int(np.uint8(int(state.param)))
-    return int(b), -1
+    """The behaviour module a state runs, as the simulator sees it (`sim.fsm.State.module`)."""
+    return state.module
 
 
 @dataclass(frozen=True)

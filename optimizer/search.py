@@ -90,6 +90,11 @@ class SearchConfig:
     #: (sim.replay): such runs cost no simulation and no budget, and a candidate that is the current on
     #: every seed is not raced (half the elite search's runs went to those: benchmarks/search_efficiency.py)
     replay: bool = True
+    #: with replay, also read off the current's trace a candidate that changes only parameters the runs
+    #: could not tell: the same module as simulated, or a parameter that never acted on that seed (an
+    #: exploration walk length where no turn began); such changes took a fifth of the elite search's runs
+    #: (off while benchmarks/search_efficiency.py compares it: arm param-twins)
+    replay_params: bool = False
     #: drop a raced candidate once its runs on every seed so far are the current's, bit for bit: a change that
     #: did not act there (an exploration walk length that never mattered) would only be raced on to a tie
     #: (off by default while benchmarks/search_efficiency.py compares it)
@@ -526,7 +531,8 @@ class _Search:
         from sim.replay import replay_variant
 
         current, runs = self._twin
-        return replay_variant(runs[seed], current, variant, self._draws_of(seed)) if seed in runs else None
+        return (replay_variant(runs[seed], current, variant, self._draws_of(seed), params=self.c.replay_params)
+                if seed in runs else None)
 
     def _is_copy(self, e: _Entry, n: int) -> bool:
         """Whether the candidate's runs on the first n seeds are the current's (states relabelled), bit for bit."""

@@ -307,11 +307,13 @@ def _wheels_from_vector(dx, dy, wheels, i):
 
 @njit(cache=True)
 def behave(state, entry, behaviour, coefs, rwm, prox, light, rab, turning, turn_steps, turn_left, u_turn,
-           wheels):
+           wheels, param_used):
     """The behaviour of each robot's current state sets its wheels (R, 2) for the next tick.
 
     Exploration's sub-state (turning, turn_steps, turn_left) is updated in place; it is reset on a
-    state's entry step. u_turn (R,) in U(0, 1) draws the number of turning steps.
+    state's entry step. u_turn (R,) in U(0, 1) draws the number of turning steps. param_used (S,)
+    is set for a state whose parameter acted: an exploration turn began (its length is u_turn x
+    rwm), or attraction or repulsion met a non-zero RaB vector (the only term alpha scales).
     """
     R = state.shape[0]
     for i in range(R):
@@ -347,6 +349,7 @@ def behave(state, entry, behaviour, coefs, rwm, prox, light, rab, turning, turn_
                     turning[i] = True
                     turn_steps[i] = int(u_turn[i] * rwm[st])
                     turn_left[i] = py < 0.0
+                    param_used[st] = True
         elif b == 1:  # stop
             wheels[i, 0] = 0.0
             wheels[i, 1] = 0.0
@@ -370,6 +373,8 @@ def behave(state, entry, behaviour, coefs, rwm, prox, light, rab, turning, turn_
             else:
                 lx = 0.0
                 ly = 0.0
+            if (b == 4 or b == 5) and (rab[i, 0] != 0.0 or rab[i, 1] != 0.0):
+                param_used[st] = True
             dx = coefs[st, 0] * lx + coefs[st, 1] * rab[i, 0] + coefs[st, 2] * px
             dy = coefs[st, 0] * ly + coefs[st, 1] * rab[i, 1] + coefs[st, 2] * py
             _wheels_from_vector(dx, dy, wheels, i)

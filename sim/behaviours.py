@@ -51,10 +51,10 @@ def _vector_coefficients(fsm: FSM) -> FArray:
         elif b is Behaviour.ANTI_PHOTOTAXIS:
             coefs[i] = (-1.0, 0.0, -5.0)
         elif b is Behaviour.ATTRACTION:
-            alpha = float(np.uint8(int(state.param)))
+            alpha = float(state.module[1])
             coefs[i] = (0.0, alpha, -6.0)
         elif b is Behaviour.REPULSION:
-            alpha = float(np.uint8(int(state.param)))
+            alpha = float(state.module[1])
             coefs[i] = (0.0, -alpha * alpha, -5.0)
     return coefs
 
@@ -71,7 +71,7 @@ class Controller:
         self.fsm = fsm
         self.robots = robots
         self.behaviour = np.array([int(s.behaviour) for s in fsm.states], dtype=np.int64)
-        self.rwm = np.array([int(s.param) if s.behaviour is Behaviour.EXPLORATION else 1 for s in fsm.states],
+        self.rwm = np.array([s.module[1] if s.behaviour is Behaviour.EXPLORATION else 1 for s in fsm.states],
                             dtype=np.int64)
         self.coefs = _vector_coefficients(fsm)
         self.cond = condition_table(fsm, max(robots - 1, 0))
@@ -84,6 +84,7 @@ class Controller:
         self.turn_steps = np.zeros(robots, dtype=np.int64)
         self.turn_left = np.zeros(robots, dtype=bool)
         self.wheels = np.zeros((robots, 2))
+        self.param_used = np.zeros(fsm.n_states, dtype=bool)  # per state: its parameter acted (sim.replay)
         self._never_fired = np.full(robots, -1, dtype=np.int64)
         self._never_entry = np.zeros(robots, dtype=bool)
 
@@ -99,7 +100,7 @@ class Controller:
         state = self.state
         entry = self.entry
         behave(state, entry, self.behaviour, self.coefs, self.rwm, prox, light, rab_vec, self.turning,
-               self.turn_steps, self.turn_left, u_turn, self.wheels)
+               self.turn_steps, self.turn_left, u_turn, self.wheels, self.param_used)
         checked = ~entry
         if self.has_transitions:
             # Draw for every robot (cheaper than selecting the checked ones) and discard the draws of

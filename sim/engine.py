@@ -221,7 +221,7 @@ class Simulation:
         credit_rt = np.ascontiguousarray(credit.T)
         score = float(objective[-1])
         trace = Trace(**arrays, score=score, objective=objective, reward=reward, credit=credit_rt,
-                      poses=poses, seed=seed)
+                      poses=poses, seed=seed, param_used=self.controller.param_used.copy())
         return RunResult(score=score, objective=objective, reward=reward, credit=credit_rt, trace=trace)
 
 

@@ -90,6 +90,20 @@ class State:
     param: float | None = None
     transitions: tuple[Transition, ...] = ()
 
+    @property
+    def module(self) -> tuple[int, int]:
+        """The behaviour module the simulator runs: (behaviour code, parameter as it is used, or -1).
+
+        Attraction and repulsion strengths are truncated to an unsigned 8-bit integer, as AutoMoDe
+        stores them, so 4.47 and 4.9 are the same module; exploration's rwm is an integer already.
+        """
+        b = self.behaviour
+        if b is Behaviour.EXPLORATION:
+            return int(b), int(self.param)
+        if b in (Behaviour.ATTRACTION, Behaviour.REPULSION):
+            return int(b), int(np.uint8(int(self.param)))
+        return int(b), -1
+
 
 @dataclass(frozen=True)
 class FSM:

@@ -9,6 +9,12 @@ variant's run is the current's with its states relabelled, bit for bit, and need
 simulation. After the first tick where one robot's next state differs nothing is known, and the
 run must be simulated. Every decision is checked at once: up to the first difference the
 variant's states are the relabelled current ones, so a single mismatch anywhere means "simulate".
+
+With `params=True` a state the robots occupied may also change its parameter, when the robots
+cannot tell: the same module as the simulator runs it (attraction 2.3 and 2.9 are both 2), or a
+parameter that never acted in this run (`Trace.param_used`: no exploration turn began there, no
+RaB vector reached attraction or repulsion), since then its behaviour set the same wheels at
+every tick.
 """
 
 from __future__ import annotations
@@ -16,7 +22,7 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
-from sim.fsm import FSM, Variant, condition_table, state_index_map, target_table
+from sim.fsm import FSM, State, Variant, condition_table, state_index_map, target_table
 from sim.trace import Trace
 
 
@@ -24,20 +30,30 @@ def _has_transitions(fsm: FSM) -> bool:
     return any(state.transitions for state in fsm.states)
 
 
+def _acts_alike(old: State, new: State, param_used: bool | None, params: bool) -> bool:
+    """Whether a state the robots occupied sets the same wheels after the change (see the module docstring)."""
+    if (new.behaviour, new.param) == (old.behaviour, old.param):
+        return True
+    return params and new.behaviour is old.behaviour and (new.module == old.module or param_used is False)
+
+
 def replay_variant(trace: Trace, current: FSM, variant: Variant,
-                   draws: tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]) -> Trace | None:
+                   draws: tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]], *,
+                   params: bool = False) -> Trace | None:
     """The variant's trace on `trace`'s seed if its run is provably the current's (relabelled), else None.
 
-    `draws` is `transition_draws` of that seed, mission, length and robot count.
+    `draws` is `transition_draws` of that seed, mission, length and robot count; `params`: see the
+    module docstring.
     """
     m, new = variant.state_map, variant.fsm
     if m[0] != 0:
         return None  # the robots start in another state
     st, nx, checked = trace.state, trace.next_state, trace.checked
+    used = trace.param_used
     for s in np.union1d(np.unique(st), np.unique(nx)):
         image = m[s]
-        if image is None or (new.states[image].behaviour, new.states[image].param) != (
-                current.states[s].behaviour, current.states[s].param):
+        if image is None or not _acts_alike(current.states[s], new.states[image],
+                                            None if used is None else bool(used[s]), params):
             return None  # a state the robots occupy is gone or acts differently
     relabel = state_index_map(m)
     state, next_state = relabel[st], relabel[nx]
@@ -55,7 +71,13 @@ def replay_variant(trace: Trace, current: FSM, variant: Variant,
         fired, decided = np.full_like(state, -1), state
     if not np.array_equal(decided, next_state):
         return None
+    if used is not None:  # the variant's states: the images of the current's, the new ones never occupied
+        mapped = np.zeros(new.n_states, dtype=np.bool_)
+        for s, image in enumerate(m):
+            if image is not None:
+                mapped[image] = used[s]
+        used = mapped
     return Trace(state=state.astype(np.int8), next_state=next_state.astype(np.int8), checked=checked,
                  fired=fired.astype(np.int8), neighbours=trace.neighbours, ground=trace.ground, score=trace.score,
                  objective=trace.objective, reward=trace.reward, credit=trace.credit, poses=trace.poses,
-                 seed=trace.seed)
+                 seed=trace.seed, param_used=used)

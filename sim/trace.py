@@ -52,6 +52,9 @@ class Trace:
     credit: npt.NDArray[np.float64] | None = None  # (robots, steps)
     poses: npt.NDArray[np.float32] | None = None  # (steps, robots, 3): x, y, heading after the step
     seed: int | None = None
+    #: (states,): whether the state's behaviour parameter acted at some step (an exploration turn began,
+    #: attraction or repulsion met a non-zero RaB vector); None when unknown (an imported run)
+    param_used: npt.NDArray[np.bool_] | None = None
 
     @property
     def robots(self) -> int:
@@ -79,6 +82,7 @@ class TraceSet:
     reward: npt.NDArray[np.float64] | None = None  # (runs, steps)
     credit: npt.NDArray[np.float64] | None = None  # (runs, robots, steps)
     seeds: npt.NDArray[np.int64] | None = None  # (runs,)
+    param_used: npt.NDArray[np.bool_] | None = None  # (runs, states), see `Trace.param_used`
     meta: dict = field(default_factory=dict)
 
     @property
@@ -113,6 +117,8 @@ class TraceSet:
                 arrays[name] = np.stack([getattr(t, name) for t in traces]).astype(np.float64)
             elif any(present):
                 raise TraceError(f"some runs have {name} and some do not")
+        if all(t.param_used is not None for t in traces):  # else unknown for all: replay falls back to modules
+            arrays["param_used"] = np.stack([t.param_used for t in traces]).astype(np.bool_)
         seeds = [t.seed for t in traces]
         return cls(fsm=fsm, mission=mission, scores=np.array([t.score for t in traces], dtype=np.float64),
                    seeds=None if None in seeds else np.array(seeds, dtype=np.int64), meta=dict(meta or {}),
@@ -121,7 +127,7 @@ class TraceSet:
     def run(self, e: int) -> Trace:
         """Run e as a `Trace` (poses are not kept in a TraceSet)."""
         opt = {name: None if getattr(self, name) is None else getattr(self, name)[e]
-               for name in ("objective", "reward", "credit")}
+               for name in ("objective", "reward", "credit", "param_used")}
         return Trace(**{name: getattr(self, name)[e] for name in _ROBOT_ARRAYS}, score=float(self.scores[e]),
                      seed=None if self.seeds is None else int(self.seeds[e]), **opt)
 
@@ -155,7 +161,8 @@ class TraceSet:
             raise TraceError(f"{path}: missing arrays {missing}")
         shape = contents["state"].shape
         if len(shape) != 3 or any(contents[name].shape != shape for name in _ROBOT_ARRAYS) \
-                or contents["scores"].shape != shape[:1]:
+                or contents["scores"].shape != shape[:1] \
+                or ("param_used" in contents and contents["param_used"].shape[:1] != shape[:1]):
             raise TraceError(f"{path}: arrays have inconsistent shapes")
         if fsm is not None and header["fsm"] != fsm:
             raise TraceError(f"{path}: traces are of FSM {header['fsm']!r}, not {fsm!r}")

@@ -97,3 +97,65 @@ def test_a_replay_is_never_wrong(fsm, seed, pick):
         r = replay_variant(trace, fsm, v, draws)
         if r is not None:
             assert_same_run(r, simulate(v.fsm, "aggregation", seed, steps=steps, robots=robots).trace)
+
+
+def _with_param(fsm, state, param):
+    states = list(fsm.states)
+    states[state] = dataclasses.replace(states[state], param=param)
+    return Variant.same_states(dataclasses.replace(fsm, states=tuple(states)))
+
+
+def test_a_trace_says_which_states_parameters_acted():
+    walk = simulate("--nstates 1 --s0 0 --rwm0 20", "foraging", 3, steps=300).trace  # walls: turns begin
+    still = simulate("--nstates 1 --s0 1", "foraging", 3, steps=50).trace
+    alone = simulate("--nstates 1 --s0 4 --att0 3", "foraging", 3, steps=30, robots=1).trace  # no RaB sender
+    crowd = simulate("--nstates 1 --s0 4 --att0 3", "aggregation", 3, steps=30).trace
+    assert walk.param_used.tolist() == [True] and still.param_used.tolist() == [False]
+    assert alone.param_used.tolist() == [False] and crowd.param_used.tolist() == [True]
+
+
+def test_a_parameter_the_robots_cannot_tell_replays_with_params_only():
+    current = parse_fsm("--nstates 2 --s0 4 --att0 2.3 --n0 1 --n0x0 0 --c0x0 5 --p0x0 0.05 --s1 0 --rwm1 5 "
+                        "--n1 1 --n1x0 0 --c1x0 5 --p1x0 0.1")
+    steps = 200
+    trace = simulate(current, "aggregation", 5, steps=steps).trace
+    draws = transition_draws("aggregation", 5, steps)
+    same_module = _with_param(current, 0, 2.9)  # alpha is int(2.9) = 2, as for 2.3
+    assert replay_variant(trace, current, same_module, draws) is None
+    assert_same_run(replay_variant(trace, current, same_module, draws, params=True),
+                    simulate(same_module.fsm, "aggregation", 5, steps=steps).trace)
+    assert replay_variant(trace, current, _with_param(current, 0, 3.1), draws, params=True) is None  # alpha 3
+    # a walk length where no turn began: one robot in an empty corner of the arena for 3 steps
+    lone = simulate(current, "aggregation", 5, steps=3, robots=1).trace
+    assert lone.param_used.tolist() == [False, False]
+    longer = _with_param(current, 1, 50)
+    assert_same_run(replay_variant(lone, current, longer, transition_draws("aggregation", 5, 3, 1), params=True),
+                    simulate(longer.fsm, "aggregation", 5, steps=3, robots=1).trace)
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(fsm=fsms(), seed=st.integers(0, 2**32 - 1), pick=st.integers(0, 2**32 - 1))
+def test_a_replay_of_a_parameter_change_is_never_wrong(fsm, seed, pick):
+    steps, robots = 60, 4
+    trace = simulate(fsm, "aggregation", seed, steps=steps, robots=robots).trace
+    draws = transition_draws("aggregation", seed, steps, robots)
+    mix = {"change_behaviour_param": 3.0, "add_transition": 1.0, "change_condition_param": 1.0}
+    for v in neighbourhood(fsm, np.random.default_rng(pick), 6, mix=mix, context=MutationContext(max_states=4)):
+        r = replay_variant(trace, fsm, v, draws, params=True)
+        if r is not None:
+            simulated = simulate(v.fsm, "aggregation", seed, steps=steps, robots=robots).trace
+            assert_same_run(r, simulated)
+            assert np.array_equal(r.param_used, simulated.param_used)
+
+
+def test_param_used_survives_stacking_and_files(tmp_path):
+    from sim.trace import TraceSet
+
+    runs = [simulate(ELITE_947, "foraging", seed, steps=120).trace for seed in (1, 2)]
+    stacked = TraceSet.from_traces(ELITE_947, "foraging", runs)
+    stacked.save(tmp_path / "t.npz")
+    loaded = TraceSet.load(tmp_path / "t.npz")
+    for e, run in enumerate(runs):
+        assert np.array_equal(loaded.run(e).param_used, run.param_used)
+    unknown = TraceSet.from_traces(ELITE_947, "foraging", [runs[0], dataclasses.replace(runs[1], param_used=None)])
+    assert unknown.param_used is None and unknown.run(0).param_used is None  # imported runs: unknown

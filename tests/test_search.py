@@ -157,6 +157,31 @@ def test_replayed_runs_are_the_simulated_ones_and_twins_are_never_raced(tmp_path
     assert twins and not twins & raced
 
 
+def test_with_replay_params_a_parameter_the_robots_cannot_tell_is_a_twin(tmp_path):
+    start = ("--nstates 2 --s0 4 --att0 2.3 --n0 1 --n0x0 0 --c0x0 5 --p0x0 0.05 --s1 5 --rep1 3.5 --n1 1 "
+             "--n1x0 0 --c1x0 5 --p1x0 0.1")
+    base = {**SMALL, "budget": 40, "initial": start, "mix": {"change_behaviour_param": 1.0}}
+
+    def same_module_candidates(out):  # (iteration, FSM, evidence) of the neighbours the simulator runs alike
+        found, current = [], start
+        for e in events(out):
+            if e["event"] == "neighbourhood":
+                modules = [s.module for s in parse_fsm(current).states]
+                found += [(e["iteration"], c["fsm"], c["evidence"]) for c in e["candidates"]
+                          if [s.module for s in parse_fsm(c["fsm"]).states] == modules]
+            elif e["event"] == "decision" and e["accepted"]:
+                current = e["fsm"]
+        return found
+
+    search(SearchConfig(**base), tmp_path / "off")
+    assert {ev for _, _, ev in same_module_candidates(tmp_path / "off")} == {"invisible"}  # raced for nothing
+    search(SearchConfig(**base, replay_params=True), tmp_path / "on")
+    found = same_module_candidates(tmp_path / "on")
+    raced = {(e["iteration"], e["fsm"]) for e in events(tmp_path / "on")
+             if e["event"] == "measure" and e["role"] == "candidate"}
+    assert found and {ev for _, _, ev in found} == {"twin"} and not {(i, f) for i, f, _ in found} & raced
+
+
 def test_finalists_choose_the_best_on_new_seeds_within_the_budget(tmp_path):
     config = SearchConfig(**{**SMALL, "budget": 100, "runs": 3, "finalists": 2, "patience": 2})
     result = search(config, tmp_path)

@@ -106,6 +106,10 @@ def search_command(
     replay: Annotated[bool, typer.Option(help="Read a candidate's run off the current's trace where it provably "
                                          "makes the same decisions (no simulation, no budget); a candidate "
                                          "that is the current on every seed is not raced.")] = _D["replay"],
+    replay_params: Annotated[bool, typer.Option("--replay-params", help="With --replay, also read off the "
+                                                "current's trace a candidate whose changed parameters could "
+                                                "not act on that seed (same simulated module, or never used "
+                                                "there).")] = _D["replay_params"],
     drop_copies: Annotated[bool, typer.Option(help="Drop a raced candidate once its runs on every seed so far are "
                                               "the current's, bit for bit.")] = _D["drop_copies"],
     finalists: Annotated[int, typer.Option(help="At the end, measure this many of the best currents and the "
