@@ -307,13 +307,18 @@ def _wheels_from_vector(dx, dy, wheels, i):
 
 @njit(cache=True)
 def behave(state, entry, behaviour, coefs, rwm, prox, light, rab, turning, turn_steps, turn_left, u_turn,
-           wheels, param_used):
+           wheels, param_used, turning_row, ended_row, turns, n_turns):
     """The behaviour of each robot's current state sets its wheels (R, 2) for the next tick.
 
     Exploration's sub-state (turning, turn_steps, turn_left) is updated in place; it is reset on a
     state's entry step. u_turn (R,) in U(0, 1) draws the number of turning steps. param_used (S,)
     is set for a state whose parameter acted: an exploration turn began (its length is u_turn x
     rwm), or attraction or repulsion met a non-zero RaB vector (the only term alpha scales).
+    Each turn that begins gets row n_turns[0] of turns: (state, its draw, turning ticks so far,
+    0 while it goes on or if the robot left the state mid-turn, 1 once it ended, 2 if the robot
+    then stayed a tick more in that state); turning_row (R,) is the row of each robot's current
+    turn, ended_row (R,) that of a turn that ended at the last tick (-1: none). The caller keeps room
+    for R more rows.
     """
     R = state.shape[0]
     for i in range(R):
@@ -329,6 +334,10 @@ def behave(state, entry, behaviour, coefs, rwm, prox, light, rab, turning, turn_
             px /= plen
             py /= plen
             plen = 1.0
+        if ended_row[i] >= 0:  # the robot's last turn ended at the last tick: did it stay in that state?
+            if not entry[i]:
+                turns[ended_row[i], 3] = 2.0
+            ended_row[i] = -1
         if entry[i]:
             turning[i] = False
         if b == 0:  # exploration
@@ -339,9 +348,12 @@ def behave(state, entry, behaviour, coefs, rwm, prox, light, rab, turning, turn_
                 else:
                     wheels[i, 0] = MAX_SPEED
                     wheels[i, 1] = -MAX_SPEED
+                turns[turning_row[i], 2] += 1.0
                 turn_steps[i] -= 1
                 if turn_steps[i] <= 0:
                     turning[i] = False
+                    turns[turning_row[i], 3] = 1.0
+                    ended_row[i] = turning_row[i]
             else:
                 wheels[i, 0] = MAX_SPEED
                 wheels[i, 1] = MAX_SPEED
@@ -350,6 +362,13 @@ def behave(state, entry, behaviour, coefs, rwm, prox, light, rab, turning, turn_
                     turn_steps[i] = int(u_turn[i] * rwm[st])
                     turn_left[i] = py < 0.0
                     param_used[st] = True
+                    row = n_turns[0]
+                    turns[row, 0] = st
+                    turns[row, 1] = u_turn[i]
+                    turns[row, 2] = 0.0
+                    turns[row, 3] = 0.0
+                    turning_row[i] = row
+                    n_turns[0] = row + 1
         elif b == 1:  # stop
             wheels[i, 0] = 0.0
             wheels[i, 1] = 0.0

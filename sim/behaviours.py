@@ -85,8 +85,19 @@ class Controller:
         self.turn_left = np.zeros(robots, dtype=bool)
         self.wheels = np.zeros((robots, 2))
         self.param_used = np.zeros(fsm.n_states, dtype=bool)  # per state: its parameter acted (sim.replay)
+        self._turns = np.zeros((64 * robots, 4))  # every exploration turn (see `turns`), grown as needed
+        self._n_turns = np.zeros(1, dtype=np.int64)
+        self._turning_row = np.zeros(robots, dtype=np.int64)
+        self._ended_row = np.full(robots, -1, dtype=np.int64)
         self._never_fired = np.full(robots, -1, dtype=np.int64)
         self._never_entry = np.zeros(robots, dtype=bool)
+
+    @property
+    def turns(self) -> FArray:
+        """Every exploration turn so far (n, 4): state, its U(0, 1) draw, the turning ticks it lasted in that
+        state, and how it ended: 0 cut short (the robot left the state, or the run ended, mid-turn), 1 it
+        ended and the robot left the state at once (or the run ended), 2 it ended and the robot stayed."""
+        return self._turns[:self._n_turns[0]].copy()
 
     def step(self, prox: FArray, light: FArray, rab_vec: FArray, neighbours: npt.NDArray[np.integer],
              ground: npt.NDArray[np.integer], u_turn: FArray, rng: np.random.Generator
@@ -100,7 +111,10 @@ class Controller:
         state = self.state
         entry = self.entry
         behave(state, entry, self.behaviour, self.coefs, self.rwm, prox, light, rab_vec, self.turning,
-               self.turn_steps, self.turn_left, u_turn, self.wheels, self.param_used)
+               self.turn_steps, self.turn_left, u_turn, self.wheels, self.param_used, self._turning_row,
+               self._ended_row, self._turns, self._n_turns)
+        if self._n_turns[0] > len(self._turns) - self.robots:  # room for every robot to begin a turn next tick
+            self._turns = np.concatenate([self._turns, np.zeros_like(self._turns)])
         checked = ~entry
         if self.has_transitions:
             # Draw for every robot (cheaper than selecting the checked ones) and discard the draws of

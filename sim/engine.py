@@ -221,7 +221,8 @@ class Simulation:
         credit_rt = np.ascontiguousarray(credit.T)
         score = float(objective[-1])
         trace = Trace(**arrays, score=score, objective=objective, reward=reward, credit=credit_rt,
-                      poses=poses, seed=seed, param_used=self.controller.param_used.copy())
+                      poses=poses, seed=seed, param_used=self.controller.param_used.copy(),
+                      turns=self.controller.turns)
         return RunResult(score=score, objective=objective, reward=reward, credit=credit_rt, trace=trace)
 
 

@@ -13,8 +13,10 @@ variant's states are the relabelled current ones, so a single mismatch anywhere 
 With `params=True` a state the robots occupied may also change its parameter, when the robots
 cannot tell: the same module as the simulator runs it (attraction 2.3 and 2.9 are both 2), or a
 parameter that never acted in this run (`Trace.param_used`: no exploration turn began there, no
-RaB vector reached attraction or repulsion), since then its behaviour set the same wheels at
-every tick.
+RaB vector reached attraction or repulsion), or an exploration walk length under which every
+turn of the run in that state lasts as it did (`Trace.turns`: a turn lasts max(int(draw x rwm),
+1) ticks; one the robot cut short by leaving need only last as long as it went on). Then the
+state set the same wheels at every tick.
 """
 
 from __future__ import annotations
@@ -22,7 +24,7 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
-from sim.fsm import FSM, State, Variant, condition_table, state_index_map, target_table
+from sim.fsm import FSM, Behaviour, State, Variant, condition_table, state_index_map, target_table
 from sim.trace import Trace
 
 
@@ -30,11 +32,26 @@ def _has_transitions(fsm: FSM) -> bool:
     return any(state.transitions for state in fsm.states)
 
 
-def _acts_alike(old: State, new: State, param_used: bool | None, params: bool) -> bool:
-    """Whether a state the robots occupied sets the same wheels after the change (see the module docstring)."""
+def _acts_alike(old: State, new: State, s: int, trace: Trace, params: bool) -> bool:
+    """Whether state s, which the robots occupied, sets the same wheels after the change (module docstring)."""
     if (new.behaviour, new.param) == (old.behaviour, old.param):
         return True
-    return params and new.behaviour is old.behaviour and (new.module == old.module or param_used is False)
+    if not params or new.behaviour is not old.behaviour:
+        return False
+    if new.module == old.module or (trace.param_used is not None and not trace.param_used[s]):
+        return True
+    if new.behaviour is Behaviour.EXPLORATION and trace.turns is not None:
+        # a turn the robot stayed in the state after must last as long; one it left the state at the end
+        # of, or during (or the run ended), at least as long as it went on
+        mine = trace.turns[trace.turns[:, 0] == s]
+        lasts = _turn_length(mine, new.module[1])
+        return bool(np.all(np.where(mine[:, 3] == 2.0, lasts == mine[:, 2], lasts >= mine[:, 2])))
+    return False
+
+
+def _turn_length(turns: npt.NDArray[np.float64], rwm: int) -> npt.NDArray[np.int64]:
+    """Ticks each turn lasts with walk length rwm: max(int(draw x rwm), 1), as `sim._kernels.behave` turns."""
+    return np.maximum((turns[:, 1] * rwm).astype(np.int64), 1)
 
 
 def replay_variant(trace: Trace, current: FSM, variant: Variant,
@@ -49,11 +66,9 @@ def replay_variant(trace: Trace, current: FSM, variant: Variant,
     if m[0] != 0:
         return None  # the robots start in another state
     st, nx, checked = trace.state, trace.next_state, trace.checked
-    used = trace.param_used
     for s in np.union1d(np.unique(st), np.unique(nx)):
         image = m[s]
-        if image is None or not _acts_alike(current.states[s], new.states[image],
-                                            None if used is None else bool(used[s]), params):
+        if image is None or not _acts_alike(current.states[s], new.states[image], int(s), trace, params):
             return None  # a state the robots occupy is gone or acts differently
     relabel = state_index_map(m)
     state, next_state = relabel[st], relabel[nx]
@@ -71,13 +86,22 @@ def replay_variant(trace: Trace, current: FSM, variant: Variant,
         fired, decided = np.full_like(state, -1), state
     if not np.array_equal(decided, next_state):
         return None
+    used, turns = trace.param_used, trace.turns
     if used is not None:  # the variant's states: the images of the current's, the new ones never occupied
         mapped = np.zeros(new.n_states, dtype=np.bool_)
         for s, image in enumerate(m):
             if image is not None:
                 mapped[image] = used[s]
         used = mapped
+    if turns is not None:  # every turn was in an occupied state, which has an image
+        turns = turns.copy()
+        for s in np.unique(turns[:, 0]).astype(np.int64):  # how a turn of a new walk length ends
+            image = new.states[m[s]]
+            if image.behaviour is Behaviour.EXPLORATION and image.param != current.states[s].param:
+                mine = (turns[:, 0] == s) & (turns[:, 3] != 2.0)
+                turns[mine, 3] = _turn_length(turns[mine], image.module[1]) == turns[mine, 2]
+        turns[:, 0] = relabel[turns[:, 0].astype(np.int64)]
     return Trace(state=state.astype(np.int8), next_state=next_state.astype(np.int8), checked=checked,
                  fired=fired.astype(np.int8), neighbours=trace.neighbours, ground=trace.ground, score=trace.score,
                  objective=trace.objective, reward=trace.reward, credit=trace.credit, poses=trace.poses,
-                 seed=trace.seed, param_used=used)
+                 seed=trace.seed, param_used=used, turns=turns)

@@ -55,6 +55,10 @@ class Trace:
     #: (states,): whether the state's behaviour parameter acted at some step (an exploration turn began,
     #: attraction or repulsion met a non-zero RaB vector); None when unknown (an imported run)
     param_used: npt.NDArray[np.bool_] | None = None
+    #: (turns, 4): every exploration turn of the run: state, its U(0, 1) draw (the turn lasts
+    #: max(int(draw x rwm), 1) ticks), the ticks it lasted in that state, and 1 if it ended there
+    #: (0: the robot left the state, or the run ended, mid-turn); None when unknown
+    turns: npt.NDArray[np.float64] | None = None
 
     @property
     def robots(self) -> int:
@@ -83,6 +87,7 @@ class TraceSet:
     credit: npt.NDArray[np.float64] | None = None  # (runs, robots, steps)
     seeds: npt.NDArray[np.int64] | None = None  # (runs,)
     param_used: npt.NDArray[np.bool_] | None = None  # (runs, states), see `Trace.param_used`
+    turns: npt.NDArray[np.float64] | None = None  # (turns, 5): the run's index, then `Trace.turns`'s columns
     meta: dict = field(default_factory=dict)
 
     @property
@@ -119,6 +124,9 @@ class TraceSet:
                 raise TraceError(f"some runs have {name} and some do not")
         if all(t.param_used is not None for t in traces):  # else unknown for all: replay falls back to modules
             arrays["param_used"] = np.stack([t.param_used for t in traces]).astype(np.bool_)
+        if all(t.turns is not None for t in traces):
+            arrays["turns"] = np.concatenate([np.column_stack([np.full(len(t.turns), e), t.turns])
+                                              for e, t in enumerate(traces)]).astype(np.float64).reshape(-1, 5)
         seeds = [t.seed for t in traces]
         return cls(fsm=fsm, mission=mission, scores=np.array([t.score for t in traces], dtype=np.float64),
                    seeds=None if None in seeds else np.array(seeds, dtype=np.int64), meta=dict(meta or {}),
@@ -128,8 +136,9 @@ class TraceSet:
         """Run e as a `Trace` (poses are not kept in a TraceSet)."""
         opt = {name: None if getattr(self, name) is None else getattr(self, name)[e]
                for name in ("objective", "reward", "credit", "param_used")}
+        turns = None if self.turns is None else self.turns[self.turns[:, 0] == e, 1:]
         return Trace(**{name: getattr(self, name)[e] for name in _ROBOT_ARRAYS}, score=float(self.scores[e]),
-                     seed=None if self.seeds is None else int(self.seeds[e]), **opt)
+                     seed=None if self.seeds is None else int(self.seeds[e]), turns=turns, **opt)
 
     def save(self, path: str | Path) -> None:
         """Write a compressed .npz holding the arrays, the FSM text, mission, seeds and format version."""
@@ -162,7 +171,8 @@ class TraceSet:
         shape = contents["state"].shape
         if len(shape) != 3 or any(contents[name].shape != shape for name in _ROBOT_ARRAYS) \
                 or contents["scores"].shape != shape[:1] \
-                or ("param_used" in contents and contents["param_used"].shape[:1] != shape[:1]):
+                or ("param_used" in contents and contents["param_used"].shape[:1] != shape[:1]) \
+                or ("turns" in contents and (contents["turns"].ndim != 2 or contents["turns"].shape[1] != 5)):
             raise TraceError(f"{path}: arrays have inconsistent shapes")
         if fsm is not None and header["fsm"] != fsm:
             raise TraceError(f"{path}: traces are of FSM {header['fsm']!r}, not {fsm!r}")

@@ -112,6 +112,28 @@ def test_a_trace_says_which_states_parameters_acted():
     crowd = simulate("--nstates 1 --s0 4 --att0 3", "aggregation", 3, steps=30).trace
     assert walk.param_used.tolist() == [True] and still.param_used.tolist() == [False]
     assert alone.param_used.tolist() == [False] and crowd.param_used.tolist() == [True]
+    # one state: a robot never leaves it, so every turn ends and the robot stays, but the last ones of the run
+    turns = walk.turns
+    assert len(turns) > 20 and set(turns[:, 0]) == {0.0} and np.all((turns[:, 1] >= 0) & (turns[:, 1] < 1))
+    stayed = turns[:, 3] == 2
+    assert stayed.sum() >= len(turns) - walk.robots
+    assert np.array_equal(turns[stayed, 2], np.maximum((turns[stayed, 1] * 20).astype(int), 1))
+    assert still.turns.shape == (0, 4)
+
+
+def test_a_walk_length_no_turn_lasted_long_enough_to_tell_replays_with_params():
+    current = parse_fsm(ELITE_947)  # robots leave state 0 within a tick of any turn: its rwm never matters
+    steps = 400
+    trace = simulate(current, "foraging", 4, steps=steps).trace
+    draws = transition_draws("foraging", 4, steps)
+    for rwm in (1, 61, 100):
+        walk = _with_param(current, 0, rwm)
+        assert replay_variant(trace, current, walk, draws) is None
+        replayed, simulated = replay_variant(trace, current, walk, draws, params=True), \
+            simulate(walk.fsm, "foraging", 4, steps=steps).trace
+        assert_same_run(replayed, simulated)
+        assert np.array_equal(replayed.turns, simulated.turns)  # how each turn ended, under the new length
+    assert replay_variant(trace, current, _with_param(current, 2, 60), draws, params=True) is None  # it matters
 
 
 def test_a_parameter_the_robots_cannot_tell_replays_with_params_only():
@@ -145,7 +167,7 @@ def test_a_replay_of_a_parameter_change_is_never_wrong(fsm, seed, pick):
         if r is not None:
             simulated = simulate(v.fsm, "aggregation", seed, steps=steps, robots=robots).trace
             assert_same_run(r, simulated)
-            assert np.array_equal(r.param_used, simulated.param_used)
+            assert np.array_equal(r.param_used, simulated.param_used) and np.array_equal(r.turns, simulated.turns)
 
 
 def test_param_used_survives_stacking_and_files(tmp_path):
@@ -157,5 +179,8 @@ def test_param_used_survives_stacking_and_files(tmp_path):
     loaded = TraceSet.load(tmp_path / "t.npz")
     for e, run in enumerate(runs):
         assert np.array_equal(loaded.run(e).param_used, run.param_used)
-    unknown = TraceSet.from_traces(ELITE_947, "foraging", [runs[0], dataclasses.replace(runs[1], param_used=None)])
+        assert np.array_equal(loaded.run(e).turns, run.turns) and len(run.turns) > 0
+    unknown = TraceSet.from_traces(ELITE_947, "foraging", [runs[0], dataclasses.replace(runs[1], param_used=None,
+                                                                                          turns=None)])
     assert unknown.param_used is None and unknown.run(0).param_used is None  # imported runs: unknown
+    assert unknown.turns is None and unknown.run(0).turns is None
