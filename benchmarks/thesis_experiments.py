@@ -524,17 +524,31 @@ def _md_table(header: list[str], lines: list[list[str]]) -> list[str]:
                                                                              for x in lines]
 
 
-def _best(values: dict[str, float], lowest: bool = False) -> str:
-    """'name (value)' of the best defined value, or 'none defined'."""
+def _best(values: dict[str, float], lowest: bool = False, bases: dict[str, int] | None = None) -> str:
+    """'name (value)' of the best defined value, or 'none defined'; with `bases` (how many bases each value
+    averages), a best defined on fewer bases than others says so."""
     defined = {k: v for k, v in values.items() if v is not None and not math.isnan(v)}
     if not defined:
         return "none defined"
     name = (min if lowest else max)(defined, key=defined.get)
-    return f"{name} ({fmt(defined[name])})"
+    most = max(bases.values()) if bases else 0
+    fewer = f", on {bases[name]} of {most} bases" if bases and bases[name] < most else ""
+    return f"{name} ({fmt(defined[name])}{fewer})"
 
 
-def _compare(a: float, b: float, better: str, worse: str) -> str:
-    return "undefined here" if math.isnan(a) or math.isnan(b) else (better if a > b else worse)
+def _best_ranking(table: dict[str, tuple[float, int]]) -> str:
+    """`_best` of a kind's within-base Spearman correlations (estimator -> (mean, bases))."""
+    return _best({e: table[e][0] for e in ESTIMATORS}, bases={e: table[e][1] for e in ESTIMATORS})
+
+
+SPEARMAN_TIE = 0.05  # mean within-base Spearman correlations closer than this are called even in the words
+
+
+def _compare(a: float, b: float, better: str, worse: str, tie: float = 0.0, even: str = "") -> str:
+    """`better` if a > b by more than `tie`, `even` if within it, else `worse`."""
+    if math.isnan(a) or math.isnan(b):
+        return "undefined here"
+    return even if tie and abs(a - b) <= tie else (better if a > b else worse)
 
 
 def thesis_comparison(rows: list[dict], mission: str, experiment: str) -> list[str]:
@@ -563,16 +577,18 @@ def thesis_comparison(rows: list[dict], mission: str, experiment: str) -> list[s
         v = {e: sp["params-mild"][e][0] for e in ESTIMATORS}
         out.append(f"- Parameter variants, ranking within a base: the thesis has dawis 0.93, dwis 0.70, mis 0.43, "
                    f"ire 0 (it sees no parameter); here dawis {fmt(v['dawis'])}, dwis {fmt(v['dwis'])}, mis "
-                   f"{fmt(v['mis'])}, ire {fmt(v['ire'])}; the best here: {_best(v)}.")
+                   f"{fmt(v['mis'])}, ire {fmt(v['ire'])}; the best here: {_best_ranking(sp['params-mild'])}.")
     if "removal" in kinds:
         sel = [r for r in rows if r["kind"] == "removal"]
         med = {e: nse_median(sel, e) for e in ESTIMATORS}
         v = {e: sp["removal"][e][0] for e in ESTIMATORS}
+        ire_vs_dwis = _compare(v["ire"], v["dwis"], "beats D_WIS (reproduced)", "does not beat D_WIS", SPEARMAN_TIE,
+                               f"ties with D_WIS (within {SPEARMAN_TIE})")
         out.append(f"- Removals, ranking within a base: the thesis has ire 0.81, dawis 0.80, cwpdis 0.69, dwis 0.67 "
                    f"(IRE beats D_WIS); here ire {fmt(v['ire'])}, dawis {fmt(v['dawis'])}, cwpdis "
                    f"{fmt(v['cwpdis'])}, dwis {fmt(v['dwis'])}: IRE "
-                   f"{_compare(v['ire'], v['dwis'], 'beats D_WIS (reproduced)', 'does not beat D_WIS')}; "
-                   f"the best here: {_best(v)}.")
+                   f"{ire_vs_dwis}; "
+                   f"the best here: {_best_ranking(sp['removal'])}.")
         out.append(f"- Removals, values: the thesis's NSE medians are dawis 1.42, dwis 5.96, ire 8.86, naive 19.9, "
                    f"model 20.1; here dawis {fmt(med['dawis'])}, dwis {fmt(med['dwis'])}, ire {fmt(med['ire'])}, "
                    f"naive {fmt(med['naive'])}, model {fmt(med['model'])}; the lowest here: "
@@ -580,14 +596,14 @@ def thesis_comparison(rows: list[dict], mission: str, experiment: str) -> list[s
     if mission == "shelter" and "params-mild" in kinds:
         out.append(f"- Shelter: in the thesis no estimator ranks variants within a base better than chance (on bases "
                    f"found by a random search); here the best within-base Spearman on variants: "
-                   f"{_best({e: sp['params-mild'][e][0] for e in ESTIMATORS})}.")
+                   f"{_best_ranking(sp['params-mild'])}.")
     notes = {"behaviour": "importance sampling cannot see a changed behaviour module (same transition likelihood)",
              "transition": "changed conditions and ends are seen by importance sampling only where they change the "
                            "step likelihood of the recorded decisions"}
     for kind, note in notes.items():
         if kind in kinds:
             out.append(f"- {kind} targets (not in the thesis): the best within-base Spearman: "
-                       f"{_best({e: sp[kind][e][0] for e in ESTIMATORS})}; {note}.")
+                       f"{_best_ranking(sp[kind])}; {note}.")
     return out
 
 

@@ -373,3 +373,21 @@ def test_way_to_perfect_at_k_3():
     assert te.way_to_perfect(table, "dwis") == pytest.approx(0.25)
     assert te.way_to_perfect(table, "dawis") == pytest.approx(1.0)
     assert te.way_to_perfect(table, "random") == 0.0
+
+
+def test_the_words_call_close_correlations_even():
+    from benchmarks.thesis_experiments import SPEARMAN_TIE, _compare
+
+    assert _compare(0.05, 0.04, "beats", "loses", SPEARMAN_TIE, "ties") == "ties"
+    assert _compare(0.30, 0.04, "beats", "loses", SPEARMAN_TIE, "ties") == "beats"
+    assert _compare(0.04, 0.30, "beats", "loses", SPEARMAN_TIE, "ties") == "loses"
+    assert _compare(0.05, 0.04, "beats", "loses") == "beats"  # no margin asked: the sign decides
+    assert _compare(float("nan"), 0.04, "beats", "loses") == "undefined here"
+
+
+def test_the_best_ranking_says_when_it_rests_on_fewer_bases():
+    from benchmarks.thesis_experiments import ESTIMATORS, _best_ranking
+
+    table = {e: (float("nan"), 0) for e in ESTIMATORS} | {"wis": (0.29, 3), "dwis": (0.04, 8)}
+    assert _best_ranking(table) == "wis (0.29, on 3 of 8 bases)"
+    assert _best_ranking(table | {"dwis": (0.5, 8)}) == "dwis (0.50)"
