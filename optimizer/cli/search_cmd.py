@@ -106,7 +106,7 @@ def search_command(
     replay: Annotated[bool, typer.Option(help="Read a candidate's run off the current's trace where it provably "
                                          "makes the same decisions (no simulation, no budget); a candidate "
                                          "that is the current on every seed is not raced.")] = _D["replay"],
-    replay_params: Annotated[bool, typer.Option("--replay-params", help="With --replay, also read off the "
+    replay_params: Annotated[bool, typer.Option(help="With --replay, also read off the "
                                                 "current's trace a candidate whose changed parameters could "
                                                 "not act on that seed (same simulated module, or never used "
                                                 "there).")] = _D["replay_params"],
