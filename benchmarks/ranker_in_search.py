@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import zlib
 from collections import defaultdict
 from pathlib import Path
 
@@ -98,7 +99,6 @@ def main() -> None:
     parser.add_argument("--runs-dir", type=Path, default=HERE / "runs" / "search_efficiency" / "full")
     parser.add_argument("--out", type=Path, default=HERE / "results" / "ranker_in_search.txt")
     args = parser.parse_args()
-    rng = np.random.default_rng(0)
     shown = args.runs_dir.relative_to(HERE.parent) if args.runs_dir.is_relative_to(HERE.parent) else args.runs_dir
     lines = [f"# ranker_in_search.py over {shown}: finished searches that rank with an estimator; no simulation",
              "# 1. visible candidates: predicted gain vs measured first-stage paired gain "
@@ -137,7 +137,9 @@ def main() -> None:
             gain = np.array([r["gain"] for r in rows])
             cells = []
             for key in PREDICTIONS:
-                rho, lo, hi = spearman_ci(np.array([r[key] for r in rows], dtype=float), gain, rng)
+                # a generator per row: a row's interval does not move when other arms' rows come or go
+                row_rng = np.random.default_rng(zlib.crc32(f"{scenario.name}/{arm.name}/{key}".encode()))
+                rho, lo, hi = spearman_ci(np.array([r[key] for r in rows], dtype=float), gain, row_rng)
                 cells.append(f"{key} {rho:+.2f} [{lo:+.2f}, {hi:+.2f}]")
             lines.append(f"{scenario.name:20s} {arm.name:11s} n={len(rows):4d} ({len(logs)} searches): "
                          + "; ".join(cells))
