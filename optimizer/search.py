@@ -91,9 +91,9 @@ class SearchConfig:
     #: every seed is not raced (half the elite search's runs went to those: benchmarks/search_efficiency.py)
     replay: bool = True
     #: with replay, also read off the current's trace a candidate that changes only parameters the runs
-    #: could not tell: the same module as simulated, or a parameter that never acted on that seed (an
-    #: exploration walk length where no turn began); such changes took a fifth of the elite search's runs
-    #: (off while benchmarks/search_efficiency.py compares it: arm param-twins)
+    #: could not tell: the same module as simulated, a parameter that never acted on that seed, or an
+    #: exploration walk length under which every turn there lasts as it did (sim.replay); such changes took
+    #: a fifth of the elite search's runs (off: the benchmark's param-twins arm did not show a score gain)
     replay_params: bool = False
     #: drop a raced candidate once its runs on every seed so far are the current's, bit for bit: a change that
     #: did not act there (an exploration walk length that never mattered) would only be raced on to a tie

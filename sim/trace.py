@@ -56,8 +56,9 @@ class Trace:
     #: attraction or repulsion met a non-zero RaB vector); None when unknown (an imported run)
     param_used: npt.NDArray[np.bool_] | None = None
     #: (turns, 4): every exploration turn of the run: state, its U(0, 1) draw (the turn lasts
-    #: max(int(draw x rwm), 1) ticks), the ticks it lasted in that state, and 1 if it ended there
-    #: (0: the robot left the state, or the run ended, mid-turn); None when unknown
+    #: max(int(draw x rwm), 1) ticks), the ticks it lasted in that state, and how it ended (0: the robot
+    #: left the state, or the run ended, mid-turn; 1: it ended and the robot left at once, or the run
+    #: ended; 2: it ended and the robot stayed); None when unknown
     turns: npt.NDArray[np.float64] | None = None
 
     @property

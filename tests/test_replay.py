@@ -71,6 +71,12 @@ def _with_transition(fsm, state, transition):
     return Variant.same_states(dataclasses.replace(fsm, states=tuple(states)))
 
 
+def _with_param(fsm, state, param):
+    states = list(fsm.states)
+    states[state] = dataclasses.replace(states[state], param=param)
+    return Variant.same_states(dataclasses.replace(fsm, states=tuple(states)))
+
+
 def test_known_answers():
     current = parse_fsm("--nstates 2 --s0 0 --rwm0 5 --n0 1 --n0x0 0 --c0x0 5 --p0x0 0.05 --s1 1 --n1 1 "
                         "--n1x0 0 --c1x0 5 --p1x0 0.1")
@@ -81,28 +87,26 @@ def test_known_answers():
     always = _with_transition(current, 0, Transition(target=1, condition=Condition.FIXED_PROBABILITY, p=1.0))
     assert_same_run(replay_variant(trace, current, never, draws), simulate(never.fsm, "foraging", 5, steps=steps).trace)
     assert replay_variant(trace, current, always, draws) is None  # the first checked tick already differs
-    moved = dataclasses.replace(current, states=(dataclasses.replace(current.states[0], param=9.0),
-                                                 current.states[1]))
-    assert replay_variant(trace, current, Variant.same_states(moved), draws) is None  # a visited state acts anew
+    assert replay_variant(trace, current, _with_param(current, 0, 9.0), draws) is None  # a visited state acts anew
     assert replay_variant(trace, current, Variant.same_states(current), draws) is not None
 
 
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(fsm=fsms(), seed=st.integers(0, 2**32 - 1), pick=st.integers(0, 2**32 - 1))
 def test_a_replay_is_never_wrong(fsm, seed, pick):
-    steps, robots = 80, 6
+    _check_replays(fsm, seed, pick, steps=80, robots=6, mix="all", params=False)
+
+
+def _check_replays(fsm, seed, pick, *, steps, robots, mix, params):
+    """Every neighbour replay_variant reads off fsm's run of `seed` is the run the simulator gives."""
     trace = simulate(fsm, "aggregation", seed, steps=steps, robots=robots).trace
     draws = transition_draws("aggregation", seed, steps, robots)
-    for v in neighbourhood(fsm, np.random.default_rng(pick), 6, context=MutationContext(max_states=4)):
-        r = replay_variant(trace, fsm, v, draws)
+    for v in neighbourhood(fsm, np.random.default_rng(pick), 6, mix=mix, context=MutationContext(max_states=4)):
+        r = replay_variant(trace, fsm, v, draws, params=params)
         if r is not None:
-            assert_same_run(r, simulate(v.fsm, "aggregation", seed, steps=steps, robots=robots).trace)
-
-
-def _with_param(fsm, state, param):
-    states = list(fsm.states)
-    states[state] = dataclasses.replace(states[state], param=param)
-    return Variant.same_states(dataclasses.replace(fsm, states=tuple(states)))
+            simulated = simulate(v.fsm, "aggregation", seed, steps=steps, robots=robots).trace
+            assert_same_run(r, simulated)
+            assert np.array_equal(r.param_used, simulated.param_used) and np.array_equal(r.turns, simulated.turns)
 
 
 def test_a_trace_says_which_states_parameters_acted():
@@ -158,16 +162,8 @@ def test_a_parameter_the_robots_cannot_tell_replays_with_params_only():
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(fsm=fsms(), seed=st.integers(0, 2**32 - 1), pick=st.integers(0, 2**32 - 1))
 def test_a_replay_of_a_parameter_change_is_never_wrong(fsm, seed, pick):
-    steps, robots = 60, 4
-    trace = simulate(fsm, "aggregation", seed, steps=steps, robots=robots).trace
-    draws = transition_draws("aggregation", seed, steps, robots)
     mix = {"change_behaviour_param": 3.0, "add_transition": 1.0, "change_condition_param": 1.0}
-    for v in neighbourhood(fsm, np.random.default_rng(pick), 6, mix=mix, context=MutationContext(max_states=4)):
-        r = replay_variant(trace, fsm, v, draws, params=True)
-        if r is not None:
-            simulated = simulate(v.fsm, "aggregation", seed, steps=steps, robots=robots).trace
-            assert_same_run(r, simulated)
-            assert np.array_equal(r.param_used, simulated.param_used) and np.array_equal(r.turns, simulated.turns)
+    _check_replays(fsm, seed, pick, steps=60, robots=4, mix=mix, params=True)
 
 
 def test_param_used_survives_stacking_and_files(tmp_path):
