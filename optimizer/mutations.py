@@ -29,6 +29,7 @@ from sim.fsm import (
     State,
     Transition,
     Variant,
+    condition_probability,
     emit_fsm,
     remove_state,
 )
@@ -43,6 +44,8 @@ class MutationContext:
 
     max_states: int = IRACE_MAX_STATES
     activity: npt.NDArray[np.int64] | None = None  # [state, j]: how often transition j fired in the traces
+    #: [state, neighbours, ground]: checked steps per robot and run in the traces (`observation_counts`)
+    observations: npt.NDArray[np.float64] | None = None
     sigma: float = 0.2  # std of the perturbation of a probability in `vary_params`
     #: False: a mutation keeping the states need not be a valid design (for a base outside the design
     #: space, e.g. an elite with an unreachable state, which the thesis's protocol mutates anyway)
@@ -84,6 +87,18 @@ def transition_activity(traces: TraceSet) -> npt.NDArray[np.int64]:
     counts = np.zeros((n_states, MAX_TRANSITIONS), dtype=np.int64)
     np.add.at(counts, (traces.state[fired].astype(np.int64), traces.fired[fired].astype(np.int64)), 1)
     return counts
+
+
+def observation_counts(traces: TraceSet) -> npt.NDArray[np.float64]:
+    """`O[state, n, ground]`: checked steps per robot and run on which a robot in `state` saw n neighbours
+    and that ground (what decides whether a condition fires there)."""
+    checked = traces.checked
+    state = traces.state[checked].astype(np.int64)
+    n = traces.neighbours[checked].astype(np.int64)
+    g = traces.ground[checked].astype(np.int64)
+    shape = (int(traces.state.max()) + 1, int(traces.neighbours.max()) + 1, 3)
+    counts = np.bincount(np.ravel_multi_index((state, n, g), shape), minlength=int(np.prod(shape)))
+    return counts.reshape(shape) / (traces.state.shape[0] * traces.state.shape[1])
 
 
 def _round(x: float) -> float:
@@ -193,6 +208,36 @@ def remove_a_state(fsm: FSM, rng: np.random.Generator, ctx: MutationContext) -> 
 
 def add_state(fsm: FSM, rng: np.random.Generator, ctx: MutationContext) -> Variant | None:
     """Add a random state, entered from a random existing state (which has room for a transition)."""
+    return _add_state(fsm, rng, ctx, cued=False)
+
+
+#: `add_cued_state`'s cue: a robot of the source state meets it at least once per run on average, and
+#: it fires on at most this share of the source's steps. Rarer entries never happen (a no-op); more
+#: frequent ones take the robots off the source's behaviour for good. In foraging, behind a state of
+#: elite 947, random new states entered within these bounds scored 11 points more on average than the
+#: others, and twice as often 5 points above the start (benchmarks/cued_states.py)
+CUE_MAX_RATE = 0.1
+
+
+def add_cued_state(fsm: FSM, rng: np.random.Generator, ctx: MutationContext) -> Variant | None:
+    """`add_state` whose entry is an occasional cue of its source state, from the traces.
+
+    The entry condition is redrawn until the current FSM's traces say that it would fire, in the
+    source state, at least once per robot and run and on at most `CUE_MAX_RATE` of the steps:
+    a new behaviour for an event the robots meet now and then. Without traces, as `add_state`.
+    """
+    return _add_state(fsm, rng, ctx, cued=ctx.observations is not None)
+
+
+def _entry_fits(tr: Transition, observed: npt.NDArray[np.float64]) -> bool:
+    """Whether `tr` fires at least once per robot and run, on at most CUE_MAX_RATE of the steps observed."""
+    n = np.arange(observed.shape[0])[:, None]
+    g = np.arange(3)[None, :]
+    entries = float((condition_probability(tr.condition, tr.p, tr.w, n, g) * observed).sum())
+    return entries >= 1.0 and entries <= CUE_MAX_RATE * float(observed.sum())
+
+
+def _add_state(fsm: FSM, rng: np.random.Generator, ctx: MutationContext, *, cued: bool) -> Variant | None:
     n = fsm.n_states
     sources = [i for i, s in enumerate(fsm.states) if len(s.transitions) < MAX_TRANSITIONS]
     if n >= ctx.max_states or not sources:
@@ -201,8 +246,16 @@ def add_state(fsm: FSM, rng: np.random.Generator, ctx: MutationContext) -> Varia
     out = (_random_condition(int(rng.integers(n)), rng),)
     new = replace(fsm, states=fsm.states + (State(behaviour, _random_param(behaviour, rng), out),))
     source = _pick(rng, sources)
-    new = _set_state(new, source, replace(new.states[source],
-                                          transitions=new.states[source].transitions + (_random_condition(n, rng),)))
+    entry = _random_condition(n, rng)
+    if cued:
+        observed = ctx.observations[source] if source < ctx.observations.shape[0] else np.zeros((1, 3))
+        for _ in range(50):
+            if _entry_fits(entry, observed):
+                break
+            entry = _random_condition(n, rng)
+        else:
+            return None  # no occasional cue in this state (it is seldom visited, or its robots see one thing)
+    new = _set_state(new, source, replace(new.states[source], transitions=new.states[source].transitions + (entry,)))
     return _same_states(fsm, new, f"add state {n} ({behaviour.name.lower()}) entered from state {source}", ctx)
 
 
@@ -333,18 +386,27 @@ OPERATORS: dict[str, Operator] = {
     "change_condition": change_condition,
     "change_condition_param": change_condition_param,
     "change_initial_state": change_initial_state,
+    "add_cued_state": add_cued_state,
 }
+
+#: Kuckling, Stutzle and Birattari's operators, in the order the mixes have always drawn them
+_KUCKLING = ("remove_state", "add_state", "change_behaviour", "change_behaviour_param", "add_transition",
+             "remove_transition", "change_transition_end", "change_condition", "change_condition_param",
+             "change_initial_state")
 
 #: Named operator mixes (operator -> weight).
 MIXES: dict[str, dict[str, float]] = {
     "thesis-params": {"vary_params": 1.0},
     "thesis-removal": {"remove_state": 1.0},
-    "kuckling": {name: 1.0 for name in OPERATORS if name != "vary_params"},
-    "all": {name: 1.0 for name in OPERATORS},
+    "kuckling": {name: 1.0 for name in _KUCKLING},
+    "all": {name: 1.0 for name in ("vary_params", *_KUCKLING)},
     # every operator, add_state and change_behaviour drawn three times as often: in every mission of the
     # fourth full benchmark one of them bought the most fresh-seed score per run and both were in the top 5
     # (benchmarks/ranker_in_search.py, section 4)
-    "structural": {name: 3.0 if name in ("add_state", "change_behaviour") else 1.0 for name in OPERATORS},
+    "structural": {name: 3.0 if name in ("add_state", "change_behaviour") else 1.0
+                   for name in ("vary_params", *_KUCKLING)},
+    # `all` with `add_cued_state` in place of `add_state` (benchmarks/search_efficiency.py, arm `cued`)
+    "cued": {("add_cued_state" if name == "add_state" else name): 1.0 for name in ("vary_params", *_KUCKLING)},
 }
 
 

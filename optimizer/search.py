@@ -47,7 +47,8 @@ from typing import Any
 import numpy as np
 
 from optimizer.evidence import INVISIBLE, NOOP, TWIN, VISIBLE, classify, visited_states
-from optimizer.mutations import MIXES, OPERATORS, MutationContext, neighbourhood, random_design, transition_activity
+from optimizer.mutations import (MIXES, OPERATORS, MutationContext, neighbourhood, observation_counts, random_design,
+                                 transition_activity)
 from optimizer.racing import paired_worse_p, race_stages
 from sim.errors import PfsmError
 from sim.fsm import FSM, Variant, emit_fsm, parse_fsm, state_index_map
@@ -757,7 +758,8 @@ class _Search:
             self.iteration += 1
             rng = np.random.default_rng([c.seed, self.iteration])
             self._twin = (current, {seed: traces.run(i) for i, seed in enumerate(self.seeds)})
-            ctx = MutationContext(max_states=c.max_states, activity=transition_activity(traces))
+            ctx = MutationContext(max_states=c.max_states, activity=transition_activity(traces),
+                                  observations=observation_counts(traces))
             variants = neighbourhood(current, rng, c.neighbours, mix=c.mix, context=ctx)
             room = (c.loop_budget - self.m.budget_used) // c.runs  # candidates that could all run to the end
             k = room if c.estimator == "all" else min(c.top_k, room)

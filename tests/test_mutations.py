@@ -11,18 +11,22 @@ from hypothesis import strategies as st
 from strategies import fsms
 
 from optimizer.mutations import (
+    CUE_MAX_RATE,
     MIXES,
     OPERATORS,
     MutationContext,
+    add_cued_state,
+    add_state,
     is_valid_design,
     neighbourhood,
+    observation_counts,
     operator_of,
     reachable,
     transition_activity,
     vary_params,
 )
 from sim.errors import PfsmError
-from sim.fsm import FSM, MAX_TRANSITIONS, emit_fsm, parse_fsm
+from sim.fsm import FSM, MAX_TRANSITIONS, Condition, condition_probability, emit_fsm, parse_fsm
 from sim.trace import TraceSet
 
 DATA = Path(__file__).parent / "data"
@@ -104,6 +108,76 @@ def test_transition_activity_counts_fired_transitions():
                       zeros.astype(np.uint8), np.zeros(1))
     act = transition_activity(traces)
     assert act[0, 1] == 1 and act[1, 0] == 1 and act.sum() == 2
+
+
+def test_observation_counts_per_robot_and_run():
+    # 2 runs x 1 robot x 4 steps; step 0 of each run is an entry step (not checked)
+    state = np.array([[[0, 0, 1, 1]], [[0, 1, 1, 1]]], dtype=np.int8)
+    checked = np.array([[[False, True, False, True]], [[False, False, True, True]]])
+    neighbours = np.array([[[0, 2, 0, 1]], [[0, 0, 1, 1]]], dtype=np.uint8)
+    ground = np.array([[[1, 0, 1, 2]], [[1, 1, 2, 2]]], dtype=np.uint8)
+    zeros = np.zeros_like(state)
+    obs = observation_counts(TraceSet("x", "m", state, zeros, checked, zeros - 1, neighbours, ground, np.zeros(2)))
+    assert obs.shape == (2, 3, 3)
+    expected = np.zeros((2, 3, 3))
+    expected[0, 2, 0] = 0.5  # state 0, 2 neighbours, black: once in 2 runs
+    expected[1, 1, 2] = 1.5  # state 1, 1 neighbour, white: 3 times in 2 runs
+    np.testing.assert_array_equal(obs, expected)
+
+
+def _entry(variant) -> tuple[int, object]:
+    """The source state and transition of the state `add_state` appended."""
+    new = variant.fsm.n_states - 1
+    (source, tr), = [(i, tr) for i, s in enumerate(variant.fsm.states[:-1]) for tr in s.transitions if tr.target == new]
+    return source, tr
+
+
+def _fires(tr, observed) -> float:
+    n = np.arange(observed.shape[0])[:, None]
+    return float((condition_probability(tr.condition, tr.p, tr.w, n, np.arange(3)[None, :]) * observed).sum())
+
+
+@settings(max_examples=100, deadline=None)
+@given(designs.filter(lambda f: f.n_states < 4), st.integers(0, 2**32 - 1))
+def test_a_cued_state_is_entered_now_and_then_in_its_source(fsm, seed):
+    rng = np.random.default_rng(seed)
+    observations = rng.gamma(0.3, 40.0, size=(fsm.n_states, 6, 3))  # steps per robot and run, some near 0
+    variant = add_cued_state(fsm, rng, MutationContext(observations=observations))
+    if variant is None:
+        return
+    _check_variant(fsm, variant)
+    source, tr = _entry(variant)
+    entries = _fires(tr, observations[source])
+    assert 1.0 <= entries <= CUE_MAX_RATE * observations[source].sum() + 1e-9
+
+
+def test_cued_entries_known_answer():
+    """A source whose robots see 900 gray and 30 black steps per run, alone: 1 to 93 entries a run."""
+    fsm = parse_fsm("--nstates 2 --s0 0 --rwm0 10 --n0 1 --n0x0 0 --c0x0 5 --p0x0 0.1 "
+                    "--s1 0 --rwm1 10 --n1 1 --n1x0 0 --c1x0 5 --p1x0 0.1")
+    observations = np.zeros((2, 3, 3))
+    observations[:, 0, int(Condition.GRAY_FLOOR)] = 900
+    observations[:, 0, int(Condition.BLACK_FLOOR)] = 30
+    rng = np.random.default_rng(3)
+    entries = [_entry(v)[1] for v in (add_cued_state(fsm, rng, MutationContext(observations=observations))
+                                      for _ in range(300)) if v is not None]
+    kinds = {tr.condition for tr in entries}
+    assert Condition.WHITE_FLOOR not in kinds  # never seen: never entered
+    assert {Condition.BLACK_FLOOR, Condition.GRAY_FLOOR, Condition.FIXED_PROBABILITY} <= kinds
+    assert all(tr.p >= 0.04 for tr in entries if tr.condition is Condition.BLACK_FLOOR)  # 30 p >= 1
+    assert all(tr.p <= 0.10 for tr in entries if tr.condition in (Condition.GRAY_FLOOR, Condition.FIXED_PROBABILITY))
+
+
+@pytest.mark.parametrize("seed", range(10))
+def test_without_traces_a_cued_state_is_a_random_state(seed):
+    fsm = ELITES[1]  # 947: its stop state has room
+    assert add_cued_state(fsm, np.random.default_rng(seed), MutationContext()) == \
+        add_state(fsm, np.random.default_rng(seed), MutationContext())
+
+
+def test_the_cued_mix_replaces_add_state():
+    assert set(MIXES["cued"]) == set(MIXES["all"]) - {"add_state"} | {"add_cued_state"}
+    assert "add_cued_state" not in MIXES["all"] and "add_cued_state" not in MIXES["kuckling"]
 
 
 @pytest.mark.parametrize("mix", sorted(MIXES))
