@@ -11,7 +11,8 @@ p_k(N), k = 1..4, against the random and the perfect ranking.
 Every run goes through `optimizer.search.RunStore` in benchmarks/runs/thesis/<scale>/<mission>/
 (traces for the bases, scores only for the targets): a killed experiment loses no completed run, and
 running it again continues. The bases and targets are built once (deterministic given --seed) and
-stored there (targets-<experiment>.json); `--report-only` rebuilds the report without simulating.
+stored there (targets-<experiment>.json); `--report-only` rebuilds the report without simulating,
+and `--figures-only` redraws a committed report's figures from its results.csv alone.
 
     B=benchmarks/thesis_experiments.py
     .venv/bin/python $B --scale tiny --mission foraging --experiment prediction
@@ -341,6 +342,16 @@ def write_csv(rows: list[dict], path: Path) -> None:
         writer.writerows({k: cell(v) for k, v in row.items()} for row in rows)
 
 
+_TEXT_COLUMNS = ("base", "kind", "label", "target_fsm")
+
+
+def read_csv(path: Path) -> list[dict]:
+    """The rows `write_csv` wrote (numbers as floats, to its 6 significant digits)."""
+    with open(path, newline="") as fh:
+        return [{k: v if k in _TEXT_COLUMNS else float(v) if v not in ("", "nan") else math.nan
+                 for k, v in row.items()} for row in csv.DictReader(fh)]
+
+
 def _col(rows: list[dict], key: str) -> np.ndarray:
     return np.array([r[key] for r in rows], dtype=np.float64)
 
@@ -470,18 +481,30 @@ def figures(rows: list[dict], out: Path, experiment: str) -> list[str]:
         for ax, e in zip(axes.ravel(), ESTIMATORS, strict=False):
             P, lo, hi = _col(sel, f"{e}_pred"), _col(sel, f"{e}_low"), _col(sel, f"{e}_high")
             ok = np.isfinite(P)
+            title = e
             if ok.any():
+                # both axes span the measured range (padded): a few wild predictions must not flatten the
+                # rest into a line; those beyond it sit on the edge as triangles, counted in the title
+                pad = 0.25 * max(float(np.ptp(J)), 1e-9)
+                lim = (float(J.min()) - pad, float(J.max()) + pad)
+                shown = np.clip(P, *lim)
                 err = np.vstack([np.clip(P - lo, 0, None), np.clip(hi - P, 0, None)])[:, ok]
-                ax.errorbar(J[ok], P[ok], yerr=np.nan_to_num(err), fmt="none", ecolor="0.75", lw=0.8, zorder=1)
-                ax.scatter(J[ok], P[ok], c=np.asarray(colour)[ok], cmap="tab10", vmin=0, vmax=9, s=14, zorder=2)
-                finite = np.concatenate([J, P[ok]])
-                lim = (float(finite.min()), float(finite.max()))
+                ax.errorbar(J[ok], shown[ok], yerr=np.nan_to_num(err), fmt="none", ecolor="0.75", lw=0.8, zorder=1)
+                c = np.asarray(colour)
+                for mask, marker in ((ok & (P >= lim[0]) & (P <= lim[1]), "o"), (ok & (P > lim[1]), "^"),
+                                     (ok & (P < lim[0]), "v")):
+                    ax.scatter(J[mask], shown[mask], c=c[mask], cmap="tab10", vmin=0, vmax=9, s=14, marker=marker,
+                               zorder=2)
                 ax.plot(lim, lim, "k--", lw=0.8)
-            ax.set_title(e, fontsize=9)
+                ax.set_xlim(lim)
+                ax.set_ylim(lim)
+                off = int((ok & ((P > lim[1]) | (P < lim[0]))).sum())
+                title = f"{e} ({off} off scale)" if off else e
+            ax.set_title(title, fontsize=9)
             ax.tick_params(labelsize=7)
         fig.supxlabel("measured mean score")
         fig.supylabel("prediction (bars: bootstrap interval)")
-        fig.suptitle(f"{kind}: estimate vs measured, colour = base, dashed = diagonal")
+        fig.suptitle(f"{kind}: estimate vs measured, colour = base, dashed = diagonal, triangles = off scale")
         fig.subplots_adjust(left=0.06, right=0.99, bottom=0.09, top=0.9, wspace=0.25, hspace=0.3)
         name = f"scatter_{kind}.png"
         fig.savefig(out / name, dpi=80)
@@ -493,9 +516,13 @@ def figures(rows: list[dict], out: Path, experiment: str) -> list[str]:
         fig, ax = plt.subplots(figsize=(8, 5))
         for n, cells in table.items():
             mean, se = np.array([c[0] for c in cells]), np.array([c[1] for c in cells])
-            style = {"random": dict(color="k", ls="--", lw=2), "perfect": dict(color="k", ls=":", lw=2)}.get(n, {})
+            if n in ("random", "perfect"):
+                style = dict(color="k", ls="--" if n == "random" else ":", lw=2, marker="o", ms=3)
+            else:  # 13 estimators: a colour of tab20 and a marker each, so that no two look alike
+                i = ESTIMATORS.index(n)
+                style = dict(color=plt.get_cmap("tab20")(i % 20), marker="os^Dv<>"[i % 7], ms=4, lw=1.2)
             ax.errorbar(ks + (0 if n in ("random", "perfect") else 0.02 * (ESTIMATORS.index(n) - 5)), mean,
-                        yerr=np.nan_to_num(se), capsize=3, marker="o", ms=3, label=n, **style)
+                        yerr=np.nan_to_num(se), capsize=3, label=n, **style)
         ax.set_xticks(ks)
         ax.set_xlabel("k (neighbours simulated, best predicted first)")
         ax.set_ylabel("p_k(N) = (J_orig - best J in top k) / J_orig  (lower is better)")
@@ -797,6 +824,8 @@ def main(argv: Sequence[str] | None = None, simulate: Callable[[SimJob], Trace] 
                                               "search; tiny: 2)")
     ap.add_argument("--report-only", action="store_true", help="rebuild the report from the stored runs; simulate "
                                                                "nothing")
+    ap.add_argument("--figures-only", action="store_true", help="redraw the report's figures from its results.csv "
+                                                                "(no run directory needed: a fresh checkout can)")
     ap.add_argument("--runs-dir", type=Path, default=ROOT / "benchmarks/runs/thesis",
                     help="runs go to RUNS_DIR/<scale>/<mission>/")
     ap.add_argument("--search-records", type=Path, default=SEARCH_RECORDS,
@@ -810,6 +839,10 @@ def main(argv: Sequence[str] | None = None, simulate: Callable[[SimJob], Trace] 
     suffix = "" if args.scale == "full" else f"-{args.scale}"
     out = args.out or ((ROOT / "docs/results" if args.scale == "full" else run_dir / "results")
                        / f"{args.experiment}-{args.mission}{suffix}")
+    if args.figures_only:
+        names = figures(read_csv(out / "results.csv"), out, args.experiment)
+        print(f"redrew {', '.join(names)} in {out}", file=sys.stderr)
+        return out / "report.md"
     command = shlex.join([".venv/bin/python", "benchmarks/thesis_experiments.py", *argv])
     plan, results, session = run_experiment(args.experiment, args.mission, scale, run_dir, workers=args.workers,
                                             seed=args.seed, simulate=None if args.report_only else simulate,

@@ -6,6 +6,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import shutil
 import signal
 import subprocess
 import sys
@@ -324,6 +325,20 @@ def test_local_search_end_to_end(tiny):
         assert np.allclose(np.ravel(curve.columns["Scalars:scalars"]), [c[0] for c in table[name]], rtol=1e-4)
     points = rrd["report/scatter/neighbourhood/dwis/plot/points"].static["Points2D:positions"]
     assert np.allclose(points, [(_num(r["measured_mean"]), _num(r["dwis_pred"])) for r in rows], rtol=1e-4)
+
+
+def test_figures_are_redrawn_from_the_csv_alone(tiny, tmp_path):
+    tmp, report, _ = tiny
+    out = tmp_path / "copy"
+    shutil.copytree(report.parent, out)  # only the report folder: no run directory
+    for png in out.glob("*.png"):
+        png.unlink()
+    te.main(["--scale", "tiny", "--mission", "foraging", "--experiment", "prediction", "--out", str(out),
+             "--runs-dir", str(tmp_path / "none"), "--figures-only"], simulate=_refuse)
+    assert sorted(p.name for p in out.glob("*.png")) == sorted(p.name for p in report.parent.glob("*.png"))
+    rows = te.read_csv(out / "results.csv")
+    assert rows[0]["kind"] in te.KINDS["prediction"] and isinstance(rows[0]["dwis_pred"], float)
+    assert isinstance(rows[0]["base"], str)
 
 
 def test_an_elite_outside_the_design_space_gets_every_kind_of_target():
