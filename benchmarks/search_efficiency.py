@@ -24,8 +24,8 @@ Arms (--scale full: 2500 steps, 20 robots, --runs 10):
                       (--invisible-slots 5: one visible slot of the 6), invisible-dr
                       (--invisible-ranker dr), param-twins and random-param-twins
                       (--replay-params: a parameter change the runs could not tell is read off
-                      the current's traces), cued (--mix cued: new states entered on an occasional
-                      cue of their source, optimizer.mutations.add_cued_state)
+                      the current's traces), cued and random-cued (--mix cued: new states entered on
+                      an occasional cue of their source, optimizer.mutations.add_cued_state)
     aggregation, shelter: from random starts, 3 seeds, budget 1000: default, random, irace
     <arm>-v2: the same arm without coupled replay (see V2_LOOP), the second full run
     <arm>-v1: the same arm with the loop of the first full run (see V1_LOOP; kept in the
@@ -84,6 +84,7 @@ RANKER_OPTIONS: dict[str, dict[str, Any]] = {  # arm name -> SearchConfig option
     "param-twins": {"replay_params": True},  # the default, reading off parameter changes the runs cannot tell
     "random-param-twins": {"estimator": "random", "invisible_slots": 3, "replay_params": True},
     "cued": {"mix": "cued"},  # the default, new states entered on an occasional cue of their source (seventh run)
+    "random-cued": {"estimator": "random", "invisible_slots": 3, "mix": "cued"},
 }
 # The loop of the first full run (up to commit bd1344d): visible candidates ranked by expected
 # gain, any accepted improvement reset --patience, restarts from one perturbation. Its arms are kept as
@@ -118,7 +119,7 @@ class Scale:
 
 FIFTH_RUN_ARMS = ("structural", "random-structural", "ranker-dawis", "visible1", "invisible-dr",  # every scenario
                   "param-twins", "random-param-twins",  # (the param-twins arms: the sixth run)
-                  "cued")  # (the seventh run)
+                  "cued", "random-cued")  # (the seventh run)
 SCALES = {
     "full": Scale(2500, 20, 10, 30, (
         Scenario("foraging-random", "foraging", 2000, 5, ("default", "random", "irace", "diverse", "random-diverse",
