@@ -64,6 +64,10 @@ ELITE_947 = ("--nstates 3 --s0 0 --rwm0 15 --n0 4 --n0x0 1 --c0x0 4 --p0x0 9 --w
              "--c1x0 4 --p1x0 6 --w1x0 2.09 --s2 0 --rwm2 53 --n2 4 --n2x0 0 --c2x0 0 --p2x0 0.35 --n2x1 0 "
              "--c2x1 1 --p2x1 0.82 --n2x2 1 --c2x2 3 --p2x2 6 --w2x2 5.73 --n2x3 0 --c2x3 2 --p2x3 0.42")
 IRACE_MIN_BUDGET = 1008  # irace 3.5 refuses less for this grammar (101 parameters, 8 planned iterations)
+# Every arm of the runs before the seventh draws the mix the search had by default then ("all"): pinned, so
+# that their run directories still resume and each arm still changes one thing against `default`. The
+# search's default since the seventh run is the arm `cued` (its random order: `random-cued`).
+PREVIOUS_MIX = {"mix": "all"}
 RANKER_OPTIONS: dict[str, dict[str, Any]] = {  # arm name -> SearchConfig options
     "default": {},
     "dwis": {"estimator": "dwis", "rank_by": "estimate", "invisible_slots": 0},
@@ -86,6 +90,7 @@ RANKER_OPTIONS: dict[str, dict[str, Any]] = {  # arm name -> SearchConfig option
     "cued": {"mix": "cued"},  # the default, new states entered on an occasional cue of their source (seventh run)
     "random-cued": {"estimator": "random", "invisible_slots": 3, "mix": "cued"},
 }
+RANKER_OPTIONS = {arm: {**PREVIOUS_MIX, **options} for arm, options in RANKER_OPTIONS.items()}
 # The loop of the first full run (up to commit bd1344d): visible candidates ranked by expected
 # gain, any accepted improvement reset --patience, restarts from one perturbation. Its arms are kept as
 # "<arm>-v1" (their run directories and results).
@@ -395,8 +400,10 @@ def targets(figure: dict[str, dict[str, tuple[list[int], np.ndarray]]]) -> list[
         med = np.nanmedian(curves, axis=0)
         return next((p for p, m in zip(points, med, strict=True) if m >= level), None)
 
-    for loop in ("", "-v2"):  # the current loop's arms, then the second full run's
-        default, random_, all_ = (f"{arm}{loop}" for arm in ("default", "random", "all"))
+    # (the search's default, the random orders it must not fall below, the `all` arm): the cued mix (the default
+    # since the seventh run), the mix of the runs before it, and the second full run's loop
+    for default, randoms, all_ in (("cued", ("random-cued", "random"), "all"), ("default", ("random",), "all"),
+                                   ("default-v2", ("random-v2",), "all-v2")):
         fr = "foraging-random"
         d, i = final(fr, default), final(fr, "irace")
         if d and i:
@@ -417,12 +424,13 @@ def targets(figure: dict[str, dict[str, tuple[list[int], np.ndarray]]]) -> list[
                            f"{reach if reach else 'no checkpoint'} "
                            f"({'met' if reach and reach <= 1000 / 3 else 'missed'}: at most 1/3 of its 1000)")
         for scenario, arms in figure.items():
-            if default in arms and random_ in arms:
-                dm = np.nanmedian(arms[default][1], axis=0)
-                rm = np.nanmedian(arms[random_][1], axis=0)
-                worse = [p for p, a, b in zip(arms[default][0], dm, rm, strict=True) if a < b]
-                out.append(f"- {scenario}: {default} no worse than {random_} at every checkpoint: "
-                           f"{'met' if not worse else 'missed at ' + ', '.join(map(str, worse))}")
+            for random_ in randoms:
+                if default in arms and random_ in arms:
+                    dm = np.nanmedian(arms[default][1], axis=0)
+                    rm = np.nanmedian(arms[random_][1], axis=0)
+                    worse = [p for p, a, b in zip(arms[default][0], dm, rm, strict=True) if a < b]
+                    out.append(f"- {scenario}: {default} no worse than {random_} at every checkpoint: "
+                               f"{'met' if not worse else 'missed at ' + ', '.join(map(str, worse))}")
     return out
 
 

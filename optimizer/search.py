@@ -103,7 +103,9 @@ class SearchConfig:
     seed: int = 0
     steps: int = 2500
     robots: int = 20
-    mix: str | dict[str, float] = "all"
+    #: the operator mix (optimizer.mutations.MIXES); "cued" draws new states entered on an occasional cue of
+    #: their source: from elite 947 it lifted the median test score from 40.3 to 49.9 (benchmarks/search_efficiency.py)
+    mix: str | dict[str, float] = "cued"
     max_states: int = 4
     patience: int = 8  # iterations without progress before restarting / stopping (0: never)
     #: what counts as progress for --patience: "fresh" (a new current whose fresh-seed mean beats every

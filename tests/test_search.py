@@ -182,6 +182,29 @@ def test_with_replay_params_a_parameter_the_robots_cannot_tell_is_a_twin(tmp_pat
     assert found and {ev for _, _, ev in found} == {"twin"} and not {(i, f) for i, f, _ in found} & raced
 
 
+def test_the_neighbourhood_sees_where_the_current_s_robots_were(tmp_path, monkeypatch):
+    """The cued mix (the default) draws entries from the current's observations on the search's seeds."""
+    import optimizer.search as search_module
+    from optimizer.mutations import observation_counts
+    from sim.runner import run_many
+
+    seen = []
+
+    def spy(fsm, rng, size, *, mix, context):
+        seen.append((fsm, mix, context))
+        return neighbourhood(fsm, rng, size, mix=mix, context=context)
+
+    neighbourhood = search_module.neighbourhood
+    monkeypatch.setattr(search_module, "neighbourhood", spy)
+    start = NOOP_RICH
+    search(SearchConfig(**{**SMALL, "budget": 16, "initial": start}), tmp_path / "s")
+    (first, mix, ctx), *_ = seen
+    assert SearchConfig().mix == "cued" and mix == "cued"
+    seeds = next(e for e in events(tmp_path / "s") if e["event"] == "start")["seeds"]
+    traces = run_many(start, SMALL["mission"], seeds, steps=SMALL["steps"], robots=SMALL["robots"])
+    np.testing.assert_array_equal(ctx.observations, observation_counts(traces))
+
+
 def test_finalists_choose_the_best_on_new_seeds_within_the_budget(tmp_path):
     config = SearchConfig(**{**SMALL, "budget": 100, "runs": 3, "finalists": 2, "patience": 2})
     result = search(config, tmp_path)
