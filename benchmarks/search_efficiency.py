@@ -27,6 +27,8 @@ Arms (--scale full: 2500 steps, 20 robots, --runs 10):
                       the current's traces), cued and random-cued (--mix cued: new states entered on
                       an occasional cue of their source, optimizer.mutations.add_cued_state)
     aggregation, shelter: from random starts, 3 seeds, budget 1000: default, random, irace
+    Every arm but cued and random-cued draws the mix `all`, the search's default before the seventh
+    run (PREVIOUS_MIX); `cued` is the search's default since.
     <arm>-v2: the same arm without coupled replay (see V2_LOOP), the second full run
     <arm>-v1: the same arm with the loop of the first full run (see V1_LOOP; kept in the
               run directories and in ranker_in_search.py, no longer in these tables)

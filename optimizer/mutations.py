@@ -214,8 +214,8 @@ def add_state(fsm: FSM, rng: np.random.Generator, ctx: MutationContext) -> Varia
 #: `add_cued_state`'s cue: a robot of the source state meets it at least once per run on average, and
 #: it fires on at most this share of the source's steps. Rarer entries never happen (a no-op); more
 #: frequent ones take the robots off the source's behaviour for good. In foraging, behind a state of
-#: elite 947, random new states entered within these bounds scored 11 points more on average than the
-#: others, and twice as often 5 points above the start (benchmarks/cued_states.py)
+#: elite 947, 300 new states drawn this way scored 28.3 on average against 20.2 for 300 random ones, and
+#: fell below half the start's score in 30 % of the draws against 52 % (benchmarks/cued_states.py)
 CUE_MAX_RATE = 0.1
 
 
@@ -234,7 +234,7 @@ def _entry_fits(tr: Transition, observed: npt.NDArray[np.float64]) -> bool:
     n = np.arange(observed.shape[0])[:, None]
     g = np.arange(3)[None, :]
     entries = float((condition_probability(tr.condition, tr.p, tr.w, n, g) * observed).sum())
-    return entries >= 1.0 and entries <= CUE_MAX_RATE * float(observed.sum())
+    return 1.0 <= entries <= CUE_MAX_RATE * float(observed.sum())
 
 
 def _add_state(fsm: FSM, rng: np.random.Generator, ctx: MutationContext, *, cued: bool) -> Variant | None:

@@ -47,8 +47,15 @@ from typing import Any
 import numpy as np
 
 from optimizer.evidence import INVISIBLE, NOOP, TWIN, VISIBLE, classify, visited_states
-from optimizer.mutations import (MIXES, OPERATORS, MutationContext, neighbourhood, observation_counts, random_design,
-                                 transition_activity)
+from optimizer.mutations import (
+    MIXES,
+    OPERATORS,
+    MutationContext,
+    neighbourhood,
+    observation_counts,
+    random_design,
+    transition_activity,
+)
 from optimizer.racing import paired_worse_p, race_stages
 from sim.errors import PfsmError
 from sim.fsm import FSM, Variant, emit_fsm, parse_fsm, state_index_map
