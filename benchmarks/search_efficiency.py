@@ -443,6 +443,12 @@ def _bands(a: tuple[float, float, float, int], b: tuple[float, float, float, int
     return "bands separate" if a[1] > b[2] or b[1] > a[2] else "bands overlap (not better)"
 
 
+#: the arms the figure draws (the tables have every arm), with their legend: a dozen overlapping bands hid the
+#: default's curve, and tab10 gave two arms of a panel the same colour
+PLOTTED = {"cued": "default (mix cued)", "default": "mix all (previous default)", "random-cued": "random (mix cued)",
+           "random": "random (mix all)", "irace": "irace 3.5"}
+
+
 def _plot(figure: dict[str, dict[str, tuple[list[int], np.ndarray]]], path: Path) -> None:
     try:
         import matplotlib
@@ -461,11 +467,13 @@ def _plot(figure: dict[str, dict[str, tuple[list[int], np.ndarray]]], path: Path
     for ax in axes.flat[len(panels):]:
         ax.set_visible(False)
     for ax, name in zip(axes.flat, panels, strict=False):
-        for arm, (points, curves) in figure[name].items():
+        arms = {arm: figure[name][arm] for arm in PLOTTED if arm in figure[name]} or figure[name]
+        for i, (arm, (points, curves)) in enumerate(arms.items()):
             med = np.nanmedian(curves, axis=0)
-            line, = ax.plot(points, med, marker="o", markersize=3, label=f"{arm} (n={len(curves)})")
+            line, = ax.plot(points, med, marker="o", markersize=3, color=plt.get_cmap("tab10")(i % 10),
+                            label=f"{PLOTTED.get(arm, arm)} (n={len(curves)})")
             ax.fill_between(points, np.nanmin(curves, axis=0), np.nanmax(curves, axis=0), color=line.get_color(),
-                            alpha=0.15)
+                            alpha=0.12)
         ax.set_title(name)
         ax.set_xlabel("simulation runs spent")
         ax.set_ylabel("best-so-far test score")
