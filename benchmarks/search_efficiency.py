@@ -25,7 +25,8 @@ Arms (--scale full: 2500 steps, 20 robots, --runs 10):
                       (--invisible-ranker dr), param-twins and random-param-twins
                       (--replay-params: a parameter change the runs could not tell is read off
                       the current's traces), cued and random-cued (--mix cued: new states entered on
-                      an occasional cue of their source, optimizer.mutations.add_cued_state)
+                      an occasional cue of their source, optimizer.mutations.add_cued_state),
+                      cued-all (--mix cued-all: both add_state and add_cued_state)
     aggregation, shelter: from random starts, 3 seeds, budget 1000: default, random, irace
     Every arm but cued and random-cued draws the mix `all`, the search's default before the seventh
     run (PREVIOUS_MIX); `cued` is the search's default since.
@@ -91,6 +92,7 @@ RANKER_OPTIONS: dict[str, dict[str, Any]] = {  # arm name -> SearchConfig option
     "random-param-twins": {"estimator": "random", "invisible_slots": 3, "replay_params": True},
     "cued": {"mix": "cued"},  # the default, new states entered on an occasional cue of their source (seventh run)
     "random-cued": {"estimator": "random", "invisible_slots": 3, "mix": "cued"},
+    "cued-all": {"mix": "cued-all"},  # the default, drawing both add_state and add_cued_state
 }
 RANKER_OPTIONS = {arm: {**PREVIOUS_MIX, **options} for arm, options in RANKER_OPTIONS.items()}
 # The loop of the first full run (up to commit bd1344d): visible candidates ranked by expected
@@ -126,7 +128,7 @@ class Scale:
 
 FIFTH_RUN_ARMS = ("structural", "random-structural", "ranker-dawis", "visible1", "invisible-dr",  # every scenario
                   "param-twins", "random-param-twins",  # (the param-twins arms: the sixth run)
-                  "cued", "random-cued")  # (the seventh run)
+                  "cued", "random-cued", "cued-all")  # (the seventh run)
 SCALES = {
     "full": Scale(2500, 20, 10, 30, (
         Scenario("foraging-random", "foraging", 2000, 5, ("default", "random", "irace", "diverse", "random-diverse",

@@ -407,6 +407,8 @@ MIXES: dict[str, dict[str, float]] = {
                    for name in ("vary_params", *_KUCKLING)},
     # `all` with `add_cued_state` in place of `add_state` (benchmarks/search_efficiency.py, arm `cued`)
     "cued": {("add_cued_state" if name == "add_state" else name): 1.0 for name in ("vary_params", *_KUCKLING)},
+    # every operator, both kinds of new state (benchmarks/search_efficiency.py, arm `cued-all`)
+    "cued-all": {name: 1.0 for name in ("vary_params", *_KUCKLING, "add_cued_state")},
 }
 
 

@@ -178,6 +178,7 @@ def test_without_traces_a_cued_state_is_a_random_state(seed):
 def test_the_cued_mix_replaces_add_state():
     assert set(MIXES["cued"]) == set(MIXES["all"]) - {"add_state"} | {"add_cued_state"}
     assert "add_cued_state" not in MIXES["all"] and "add_cued_state" not in MIXES["kuckling"]
+    assert set(MIXES["cued-all"]) == set(MIXES["all"]) | {"add_cued_state"}
 
 
 @pytest.mark.parametrize("mix", sorted(MIXES))
