@@ -366,10 +366,16 @@ def test_resume_after_a_sigkill_mid_race_gives_the_same_result_and_log(tmp_path)
     assert any(e["event"] == "finalists" for e in events(out))
 
 
+def _default_sigint() -> None:
+    """In the child: Ctrl-C as at a terminal, even when the test runner ignores it (a shell's background job)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def test_ctrl_c_stops_cleanly_with_a_resume_hint(tmp_path):
     out = tmp_path / "run"
     proc = subprocess.Popen([*PFSM, "search", "--budget", "300", "--runs", "3", "--steps", "60", "--robots", "6",
-                             "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                             "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=_default_sigint)
     _wait_for_measurements(out, 2, proc)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)

@@ -43,6 +43,8 @@ def test_a_search_streamed_to_a_rerun_server_arrives_as_recorded(tmp_path):
     live = tmp_path / "live.rrd"
     # A real rerun process: its gRPC server takes the SDK's stream and saves what arrives.
     server = subprocess.Popen([str(RERUN), "--port", str(port), "--save", str(live)],
+                              # SIGINT stops it even when the test runner ignores SIGINT (a shell's background job)
+                              preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         _wait_listening(port, server)
