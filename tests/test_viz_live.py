@@ -55,7 +55,11 @@ def test_a_search_streamed_to_a_rerun_server_arrives_as_recorded(tmp_path):
     finally:
         time.sleep(1)
         server.send_signal(signal.SIGINT)
-        server.communicate(timeout=30)
+        try:
+            server.communicate(timeout=30)
+        except subprocess.TimeoutExpired:
+            server.kill()  # leave no server behind, then fail
+            raise
     saved = subprocess.run([*PFSM, *SEARCH, "--out", str(tmp_path / "b"), "--rrd", str(tmp_path / "file.rrd")],
                            capture_output=True, text=True, timeout=300)
     assert saved.returncode == 0, saved.stderr
