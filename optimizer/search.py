@@ -65,6 +65,7 @@ LOG_VERSION = 2
 RANKERS = ("random", "all", "oracle")  # besides every estimator name
 RANK_BY = ("estimate", "ei", "p-improve", "lcb")
 PROGRESS = ("fresh", "accepted")
+SHARE_POOLS = ("invisible", "open")
 IDLE_LIMIT = 25  # iterations in a row with nothing to race (all duplicates or no-ops) before stopping
 TEST_MASTER = 2_147_483_647  # test seeds: derive_seeds(TEST_MASTER, n), the same for every search
 
@@ -83,6 +84,10 @@ class SearchConfig:
     rank_by: str = "estimate"  # see RANK_BY; the point delta ranks best (benchmarks/ranker_in_search.py)
     invisible_slots: int = 4  # of the top-k, for what the estimator cannot see (they buy more: ranker_in_search.py)
     invisible_ranker: str = "random"  # or an estimator that sees behaviour changes, e.g. "model"
+    #: where the invisible share's slots draw from: "invisible" (the candidates the estimator cannot see) or
+    #: "open" (at random over every open candidate the ranked slots left, visible ones included, as the
+    #: random ranker draws; benchmarks/ranking_probe.py measured invisible candidates as the worst group)
+    share_pool: str = "invisible"
     race_first: int = 2  # seeds of a race's first stage (0: no racing, every candidate on all --runs)
     race_alpha: float = 0.5  # level of the paired test that drops a candidate (0.5: as soon as it is behind)
     accept_alpha: float = 1.0  # level of the paired test a race winner must pass to count (1: any higher mean)
@@ -155,6 +160,10 @@ class SearchConfig:
             parse_fsm(self.initial, max_states=self.max_states)
         if self.seed == TEST_MASTER:
             raise PfsmError(f"--seed {TEST_MASTER} is reserved: it derives the test seeds")
+        if self.share_pool not in SHARE_POOLS:
+            raise PfsmError(f"--share-pool must be one of {', '.join(SHARE_POOLS)}, got {self.share_pool!r}")
+        if self.share_pool == "open" and self.invisible_ranker != "random":
+            raise PfsmError("--share-pool open draws its slots at random: it takes no --invisible-ranker")
         if self.invisible_ranker != "random":
             _check_estimator("--invisible-ranker", self.invisible_ranker, {})
         if self.estimator not in RANKERS:  # fail now, not after the initial FSM's simulations
@@ -679,6 +688,11 @@ class _Search:
         key = {"ei": "expected_gain", "p-improve": "p_improve", "lcb": "lower", "estimate": "delta"}[c.rank_by]
         seen = sorted((i for i in visible if info[i]["evidence"] == VISIBLE),
                       key=lambda i: (-info[i][key], -info[i]["delta"], i))
+        if c.share_pool == "open":  # the ranked slots first, the share at random over every other open candidate
+            ranked = seen[:max(k - c.invisible_slots, 1)]
+            rest = [i for i in open_ if i not in ranked]
+            rest = [rest[j] for j in rng.permutation(len(rest))]
+            return info, [(i, "visible") for i in ranked] + [(i, "open") for i in rest[:k - len(ranked)]]
         blind = [i for i in open_ if info[i]["evidence"] in (INVISIBLE, "flat")]
         if c.invisible_ranker == "random" or not blind:
             blind = [blind[j] for j in rng.permutation(len(blind))]

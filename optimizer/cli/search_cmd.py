@@ -84,6 +84,9 @@ def search_command(
     = _D["invisible_slots"],
     invisible_ranker: Annotated[str, typer.Option("--invisible-ranker", help="random, or an estimator that sees "
                                                   "them (model).")] = _D["invisible_ranker"],
+    share_pool: Annotated[str, typer.Option("--share-pool", help="Where the --invisible-slots draw from: invisible "
+                                            "(candidates the estimator cannot see) or open (at random over every "
+                                            "candidate the ranked slots left).")] = _D["share_pool"],
     race_first: Annotated[int, typer.Option("--race-first", help="Seeds of a race's first stage (then x2.5 up to "
                                             "--runs); 0: no racing.")] = _D["race_first"],
     race_alpha: Annotated[float, typer.Option("--race-alpha", help="Level of the one-sided paired t-test "
