@@ -212,17 +212,21 @@ def main() -> None:
             f.write(json.dumps({"mission": job.mission, "fsm": job.fsm, "seed": job.seed,
                                 "score": done[job.mission, job.fsm, job.seed]}) + "\n")
             f.flush()
-    report(all_bases, cands, done, fresh)
-    sessions = run_dir / "sessions.jsonl"
-    with sessions.open("a") as f:
-        f.write(json.dumps({"wall_s": round(time.time() - t0, 1), "runs": len(jobs), "workers": args.workers}) + "\n")
+    sessions = run_dir / "sessions.jsonl"  # each call's wall time and runs: the total is the cost
+    if jobs or not sessions.exists():
+        with sessions.open("a") as f:
+            f.write(json.dumps({"wall_s": round(time.time() - t0, 1), "runs": len(jobs),
+                                "workers": args.workers}) + "\n")
+    calls = [json.loads(line) for line in sessions.read_text().splitlines()]
+    report(all_bases, cands, done, fresh, f"# wall {sum(c['wall_s'] for c in calls):.0f} s over {len(calls)} "
+           f"call(s) that simulated, {sum(c['runs'] for c in calls)} runs measured (and {TRACE_RUNS} trace runs per base)")
 
 
-def report(all_bases: list[dict], cands: dict, done: dict, fresh: list[int]) -> None:
+def report(all_bases: list[dict], cands: dict, done: dict, fresh: list[int], cost: str) -> None:
     half = FRESH_RUNS // 2
     lines = ["# benchmarks/ranking_probe.py: every open candidate of one neighbourhood per base measured on "
              f"{FRESH_RUNS} fresh seeds", f"# {date.today()}, python {platform.python_version()}; 2500 steps, "
-             f"20 robots; predictions from {TRACE_RUNS} runs of the base (D_WIS, mix cued)"]
+             f"20 robots; predictions from {TRACE_RUNS} runs of the base (D_WIS, mix cued)", cost]
     by_scenario: dict[str, list[dict]] = {}
     for i, b in enumerate(all_bases):
         cs = cands[str(i)]
@@ -231,7 +235,9 @@ def report(all_bases: list[dict], cands: dict, done: dict, fresh: list[int]) -> 
             if c["evidence"] in (VISIBLE, INVISIBLE, "flat"):
                 c["gain"] = np.array([done[b["mission"], c["fsm"], s] for s in fresh]) - base
         by_scenario.setdefault(b["scenario"], []).append({"base": b, "cands": cs, "mean": float(base.mean())})
-    lines.append("\n## 1. candidates by evidence and prediction: mean paired gain over the base on the fresh seeds")
+    lines.append("\n## 1. candidates by evidence and prediction: mean paired gain over the base on the fresh seeds, "
+                 "share that improve, and kept gain (the gain on the last half of the seeds of a candidate whose "
+                 "gain on the first half is positive, else 0: what one candidate adds to a race)")
     for name, items in by_scenario.items():
         lines.append(f"{name} ({len(items)} bases, base means "
                      f"{', '.join(format(it['mean'], '.3g') for it in items)})")
@@ -250,7 +256,9 @@ def report(all_bases: list[dict], cands: dict, done: dict, fresh: list[int]) -> 
         for g, cs in groups.items():
             if cs:
                 gain = np.array([c["gain"].mean() for c in cs])
-                lines.append(f"  {g:46s} n={len(cs):4d}  mean gain {gain.mean():+9.4g}  improves: {np.mean(gain > 0):4.0%}")
+                kept = np.mean([c["gain"][half:].mean() if c["gain"][:half].mean() > 0 else 0.0 for c in cs])
+                lines.append(f"  {g:46s} n={len(cs):4d}  mean gain {gain.mean():+9.4g}  improves: "
+                             f"{np.mean(gain > 0):4.0%}  kept gain {kept:+9.4g}")
     lines.append(f"\n## 2. rules picking {K} per neighbourhood: the fresh gain the search would keep "
                  "(mean over bases [95% bootstrap])")
     rng = np.random.default_rng(0)

@@ -96,6 +96,7 @@ RANKER_OPTIONS: dict[str, dict[str, Any]] = {  # arm name -> SearchConfig option
     # cued, with its 2 ranked slots by probability of improvement and its 4 others at random over every open
     # candidate (visible ones included): benchmarks/ranking_probe.py (the eighth run)
     "cued-open": {"mix": "cued", "rank_by": "p-improve", "share_pool": "open"},
+    "cued-pi": {"mix": "cued", "rank_by": "p-improve"},  # cued, its 2 ranked slots by probability of improvement
 }
 RANKER_OPTIONS = {arm: {**PREVIOUS_MIX, **options} for arm, options in RANKER_OPTIONS.items()}
 # The loop of the first full run (up to commit bd1344d): visible candidates ranked by expected
@@ -132,7 +133,7 @@ class Scale:
 FIFTH_RUN_ARMS = ("structural", "random-structural", "ranker-dawis", "visible1", "invisible-dr",  # every scenario
                   "param-twins", "random-param-twins",  # (the param-twins arms: the sixth run)
                   "cued", "random-cued", "cued-all",  # (the seventh run)
-                  "cued-open")  # (the eighth run)
+                  "cued-open", "cued-pi")  # (the eighth run)
 SCALES = {
     "full": Scale(2500, 20, 10, 30, (
         Scenario("foraging-random", "foraging", 2000, 5, ("default", "random", "irace", "diverse", "random-diverse",

@@ -66,6 +66,9 @@ RANKERS = ("random", "all", "oracle")  # besides every estimator name
 RANK_BY = ("estimate", "ei", "p-improve", "lcb")
 PROGRESS = ("fresh", "accepted")
 SHARE_POOLS = ("invisible", "open")
+#: options added to SearchConfig after logs of this LOG_VERSION were written, with the value that reproduces how
+#: those searches ran: `--resume` of an older log continues the search it started, whatever the default is now
+ADDED_FIELDS: dict[str, Any] = {"share_pool": "invisible"}
 IDLE_LIMIT = 25  # iterations in a row with nothing to race (all duplicates or no-ops) before stopping
 TEST_MASTER = 2_147_483_647  # test seeds: derive_seeds(TEST_MASTER, n), the same for every search
 
@@ -86,7 +89,8 @@ class SearchConfig:
     invisible_ranker: str = "random"  # or an estimator that sees behaviour changes, e.g. "model"
     #: where the invisible share's slots draw from: "invisible" (the candidates the estimator cannot see) or
     #: "open" (at random over every open candidate the ranked slots left, visible ones included, as the
-    #: random ranker draws; benchmarks/ranking_probe.py measured invisible candidates as the worst group)
+    #: random ranker draws: benchmarks/ranking_probe.py found no group, visible or invisible, that adds more
+    #: to a race than another, and the top D_WIS predictions adding least)
     share_pool: str = "invisible"
     race_first: int = 2  # seeds of a race's first stage (0: no racing, every candidate on all --runs)
     race_alpha: float = 0.5  # level of the paired test that drops a candidate (0.5: as soon as it is behind)
@@ -406,7 +410,7 @@ def read_config(out_dir: Path) -> SearchConfig:
         raise PfsmError(f"{out_dir}: no search log to resume (events.jsonl missing or empty)") from None
     if first.get("event") != "start" or first.get("version") != LOG_VERSION:
         raise PfsmError(f"{path}: not a pfsm search log of version {LOG_VERSION}")
-    return SearchConfig.from_dict(first["config"])
+    return SearchConfig.from_dict({**ADDED_FIELDS, **first["config"]})
 
 
 # ---------------------------------------------------------------------------------------------

@@ -472,6 +472,50 @@ def test_slots_rank_visible_candidates_by_rank_by_and_keep_a_share_for_the_invis
     assert raced_slots <= {"visible", "invisible"} and raced_slots
 
 
+def test_a_log_written_before_an_option_existed_resumes_as_it_ran(tmp_path):
+    from optimizer.search import ADDED_FIELDS
+
+    search(SearchConfig(**{**SMALL, "budget": 8, "test_runs": 0}), tmp_path)
+    path = tmp_path / "events.jsonl"
+    lines = path.read_text().splitlines()
+    start = json.loads(lines[0])
+    for name in ADDED_FIELDS:
+        del start["config"][name]  # as a log of before the option was added has it
+    path.write_text("\n".join([json.dumps(start), *lines[1:]]) + "\n")
+    config = read_config(tmp_path)
+    assert all(getattr(config, name) == value for name, value in ADDED_FIELDS.items())
+    assert config == SearchConfig(**{**SMALL, "budget": 8, "test_runs": 0, **ADDED_FIELDS})
+
+
+def test_an_open_share_draws_at_random_over_every_open_candidate_the_ranked_slots_left(tmp_path):
+    config = SearchConfig(**{**SMALL, "budget": 80, "top_k": 4, "invisible_slots": 2, "neighbours": 12,
+                             "share_pool": "open", "rank_by": "p-improve"})
+    search(config, tmp_path)
+    log = events(tmp_path)
+    hoods, used = [], 0
+    for e in log:
+        if e["event"] == "neighbourhood":
+            hoods.append((e, min(config.top_k, (config.budget - used) // config.runs)))
+        used = e.get("budget_used", used)
+    assert hoods
+    drawn_visible = 0
+    for e, k in hoods:
+        cands, chosen, slots = e["candidates"], e["chosen"], e["slots"]
+        open_ = [i for i, c in enumerate(cands) if c["evidence"] in ("visible", "invisible", "flat")]
+        visible = [i for i, c in enumerate(cands) if c["evidence"] == "visible"]
+        ranked = [i for i, s in zip(chosen, slots, strict=True) if s == "visible"]
+        drawn = [i for i, s in zip(chosen, slots, strict=True) if s == "open"]
+        assert slots == ["visible"] * len(ranked) + ["open"] * len(drawn)  # nothing else, ranked first
+        assert ranked == sorted(visible, key=lambda i: (-cands[i]["p_improve"], -cands[i]["delta"], i))[:max(k - 2, 1)]
+        assert len(set(chosen)) == len(chosen) == min(k, len(open_)) and set(drawn) <= set(open_)
+        drawn_visible += sum(cands[i]["evidence"] == "visible" for i in drawn)
+    assert drawn_visible  # the share is not the invisible pool: visible candidates are drawn into it too
+    with pytest.raises(PfsmError, match="--share-pool must be one of"):
+        SearchConfig(share_pool="visible")
+    with pytest.raises(PfsmError, match="takes no --invisible-ranker"):
+        SearchConfig(share_pool="open", invisible_ranker="model")
+
+
 def test_the_ranker_track_record_is_the_spearman_of_its_candidates_first_stage_gains(tmp_path):
     from benchmarks.ranker_in_search import read_search
     from estimators import spearman
