@@ -37,6 +37,7 @@ from datetime import date
 from pathlib import Path
 
 import numpy as np
+from scipy.stats import spearmanr
 
 from estimators import improvement
 from optimizer.evidence import INVISIBLE, NOOP, TWIN, VISIBLE, classify, visited_states
@@ -219,7 +220,8 @@ def main() -> None:
                                 "workers": args.workers}) + "\n")
     calls = [json.loads(line) for line in sessions.read_text().splitlines()]
     report(all_bases, cands, done, fresh, f"# wall {sum(c['wall_s'] for c in calls):.0f} s over {len(calls)} "
-           f"call(s) that simulated, {sum(c['runs'] for c in calls)} runs measured (and {TRACE_RUNS} trace runs per base)")
+           f"call(s) that simulated, {sum(c['runs'] for c in calls)} runs measured "
+           f"(and {TRACE_RUNS} trace runs per base)")
 
 
 def report(all_bases: list[dict], cands: dict, done: dict, fresh: list[int], cost: str) -> None:
@@ -251,7 +253,8 @@ def report(all_bases: list[dict], cands: dict, done: dict, fresh: list[int], cos
                 top = max(seen, key=lambda c: c["delta"])
                 groups.setdefault("  visible, predicted above the base's median", []).extend(
                     c for c in seen if c["delta"] > med)
-                groups.setdefault("  visible, predicted at or below it", []).extend(c for c in seen if c["delta"] <= med)
+                groups.setdefault("  visible, predicted at or below it", []).extend(
+                    c for c in seen if c["delta"] <= med)
                 groups.setdefault("  visible, the base's top prediction", []).append(top)
         for g, cs in groups.items():
             if cs:
@@ -276,6 +279,15 @@ def report(all_bases: list[dict], cands: dict, done: dict, fresh: list[int], cos
             boots = [rng.choice(v, len(v)).mean() for _ in range(2000)]
             lo, hi = np.percentile(boots, [2.5, 97.5])
             lines.append(f"  {rule_name:48s} {v.mean():+9.4g} [{lo:+.4g}, {hi:+.4g}]")
+    lines.append("\n## 3. within-base Spearman of the visible candidates' predictions with their measured mean gain "
+                 "(bases with at least 5 visible candidates; mean over bases)")
+    for name, items in by_scenario.items():
+        cells = []
+        for key in ("delta", "lower", "p_improve"):
+            rhos = [spearmanr([c[key] for c in seen], [c["gain"].mean() for c in seen])[0] for it in items
+                    if len(seen := [c for c in it["cands"] if c["evidence"] == VISIBLE]) >= 5]
+            cells.append(f"{key} {np.nanmean(rhos):+.2f}")
+        lines.append(f"  {name:20s} {'; '.join(cells)} ({len(rhos)} bases)")
     out = HERE / "results" / "ranking_probe.txt"
     out.write_text("\n".join(lines) + "\n")
     print("\n".join(lines))

@@ -441,7 +441,8 @@ def test_the_estimator_keeps_a_slot_even_when_the_invisible_share_asks_for_all(t
             assert "visible" in e["slots"]
 
 
-@pytest.mark.parametrize(("rank_by", "key"), [("estimate", "delta"), ("ei", "expected_gain")])
+@pytest.mark.parametrize(("rank_by", "key"), [("estimate", "delta"), ("ei", "expected_gain"),
+                                              ("p-improve", "p_improve")])
 def test_slots_rank_visible_candidates_by_rank_by_and_keep_a_share_for_the_invisible(tmp_path, rank_by, key):
     config = SearchConfig(**{**SMALL, "budget": 60, "top_k": 3, "invisible_slots": 1, "neighbours": 10,
                              "rank_by": rank_by})
