@@ -28,8 +28,10 @@ Arms (--scale full: 2500 steps, 20 robots, --runs 10):
                       an occasional cue of their source, optimizer.mutations.add_cued_state),
                       cued-all (--mix cued-all: both add_state and add_cued_state)
     aggregation, shelter: from random starts, 3 seeds, budget 1000: default, random, irace
-    Every arm but cued and random-cued draws the mix `all`, the search's default before the seventh
-    run (PREVIOUS_MIX); `cued` is the search's default since.
+    cued-open and cued-pi (the eighth run: --rank-by p-improve, cued-open also --share-pool open)
+    Every arm but the cued ones draws the mix `all`, the search's default before the seventh run
+    (PREVIOUS_MIX), and every arm that names no --rank-by ranks by the point delta, the default
+    before the eighth; `cued-pi` is the search's default since.
     <arm>-v2: the same arm without coupled replay (see V2_LOOP), the second full run
     <arm>-v1: the same arm with the loop of the first full run (see V1_LOOP; kept in the
               run directories and in ranker_in_search.py, no longer in these tables)
@@ -108,6 +110,9 @@ V1_LOOP = {"rank_by": "ei", "progress": "accepted", "restart_designs": 1, "repla
 V2_LOOP = {"replay": False}
 RANKER_OPTIONS |= ({f"{arm}-v1": {**V1_LOOP, **options} for arm, options in RANKER_OPTIONS.items()}
                    | {f"{arm}-v2": {**V2_LOOP, **options} for arm, options in RANKER_OPTIONS.items()})
+# Every arm that names no ranking key ranked by the point delta, the search's default before the eighth run (its
+# default since is `cued-pi`: the cued mix with --rank-by p-improve)
+RANKER_OPTIONS = {arm: {"rank_by": "estimate", **options} for arm, options in RANKER_OPTIONS.items()}
 
 
 @dataclass(frozen=True)
@@ -409,9 +414,12 @@ def targets(figure: dict[str, dict[str, tuple[list[int], np.ndarray]]]) -> list[
         med = np.nanmedian(curves, axis=0)
         return next((p for p, m in zip(points, med, strict=True) if m >= level), None)
 
-    # (the search's default, the random orders it must not fall below, the `all` arm): the cued mix (the default
-    # since the seventh run), the mix of the runs before it, and the second full run's loop
-    for default, randoms, all_ in (("cued", ("random-cued", "random"), "all"), ("default", ("random",), "all"),
+    # (the search's default, the random orders it must not fall below, the `all` arm): the eighth run's two
+    # candidates, the cued mix (the default since the seventh run), the mix of the runs before it, and the
+    # second full run's loop
+    for default, randoms, all_ in (("cued-pi", ("random-cued", "random"), "all"),
+                                   ("cued-open", ("random-cued", "random"), "all"),
+                                   ("cued", ("random-cued", "random"), "all"), ("default", ("random",), "all"),
                                    ("default-v2", ("random-v2",), "all-v2")):
         fr = "foraging-random"
         d, i = final(fr, default), final(fr, "irace")
@@ -452,7 +460,8 @@ def _bands(a: tuple[float, float, float, int], b: tuple[float, float, float, int
 
 #: the arms the figure draws (the tables have every arm), with their legend: a dozen overlapping bands hid the
 #: default's curve, and tab10 gave two arms of a panel the same colour
-PLOTTED = {"cued": "default (mix cued)", "default": "mix all (previous default)", "random-cued": "random (mix cued)",
+PLOTTED = {"cued-pi": "default (mix cued, p-improve)", "cued": "mix cued, point delta (previous default)",
+           "random-cued": "random (mix cued)",
            "random": "random (mix all)", "irace": "irace 3.5"}
 
 

@@ -84,7 +84,9 @@ class SearchConfig:
     runs: int = 10  # seeds an FSM must be measured on to be accepted (the same for every FSM)
     estimator: str = "dwis"  # an estimator name, or a ranker in RANKERS
     estimator_options: dict[str, Any] = field(default_factory=dict)
-    rank_by: str = "estimate"  # see RANK_BY; the point delta ranks best (benchmarks/ranker_in_search.py)
+    #: see RANK_BY; the probability of improvement: the point delta's top 2 add least to a race from random
+    #: starts (benchmarks/ranking_probe.py), and p-improve kept the elite target (benchmarks/search_efficiency.py)
+    rank_by: str = "p-improve"
     invisible_slots: int = 4  # of the top-k, for what the estimator cannot see (they buy more: ranker_in_search.py)
     invisible_ranker: str = "random"  # or an estimator that sees behaviour changes, e.g. "model"
     #: where the invisible share's slots draw from: "invisible" (the candidates the estimator cannot see) or
