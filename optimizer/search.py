@@ -84,8 +84,8 @@ class SearchConfig:
     runs: int = 10  # seeds an FSM must be measured on to be accepted (the same for every FSM)
     estimator: str = "dwis"  # an estimator name, or a ranker in RANKERS
     estimator_options: dict[str, Any] = field(default_factory=dict)
-    #: see RANK_BY; the probability of improvement: the point delta's top 2 add least to a race from random
-    #: starts (benchmarks/ranking_probe.py), and p-improve kept the elite target (benchmarks/search_efficiency.py)
+    #: see RANK_BY; the probability of improvement: its top 2 kept more of a race's gain than the point delta's
+    #: in every scenario of benchmarks/ranking_probe.py, and kept the elite target (benchmarks/search_efficiency.py)
     rank_by: str = "p-improve"
     invisible_slots: int = 4  # of the top-k, for what the estimator cannot see (they buy more: ranker_in_search.py)
     invisible_ranker: str = "random"  # or an estimator that sees behaviour changes, e.g. "model"
