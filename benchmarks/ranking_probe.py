@@ -42,6 +42,7 @@ from scipy.stats import spearmanr
 from estimators import improvement
 from optimizer.evidence import INVISIBLE, NOOP, TWIN, VISIBLE, classify, visited_states
 from optimizer.mutations import MutationContext, neighbourhood, observation_counts, operator_of, transition_activity
+from optimizer.search import slot_counts
 from sim.engine import transition_draws
 from sim.fsm import emit_fsm, parse_fsm
 from sim.replay import replay_variant
@@ -120,9 +121,8 @@ def split_rule(key: str | None, invisible_slots: int = INVISIBLE_SLOTS, top_half
             median = np.median([cands[i]["delta"] for i in seen])
             seen = [i for i in seen if cands[i]["delta"] > median] or seen
         seen = sorted(seen, key=lambda i: -cands[i][key]) if key else _random(seen, rng, len(seen))
-        n_blind = min(invisible_slots, len(blind), K - 1 if seen else K)
-        n_seen = min(K - n_blind, len(seen))
-        return seen[:n_seen] + _random(blind, rng, min(K - n_seen, len(blind)))
+        n_seen, n_blind = slot_counts(len(seen), len(blind), K, invisible_slots)
+        return seen[:n_seen] + _random(blind, rng, n_blind)
     return rule
 
 

@@ -461,8 +461,7 @@ def _bands(a: tuple[float, float, float, int], b: tuple[float, float, float, int
 #: the arms the figure draws (the tables have every arm), with their legend: a dozen overlapping bands hid the
 #: default's curve, and tab10 gave two arms of a panel the same colour
 PLOTTED = {"cued-pi": "default (mix cued, p-improve)", "cued": "mix cued, point delta (previous default)",
-           "random-cued": "random (mix cued)",
-           "random": "random (mix all)", "irace": "irace 3.5"}
+           "random-cued": "random (mix cued)", "random": "random (mix all)", "irace": "irace 3.5"}
 
 
 def _plot(figure: dict[str, dict[str, tuple[list[int], np.ndarray]]], path: Path) -> None:

@@ -210,6 +210,15 @@ class SearchConfig:
         return cls.from_dict({**data, **overrides})
 
 
+def slot_counts(n_seen: int, n_blind: int, k: int, share: int) -> tuple[int, int]:
+    """How many of the k slots go to the ranked visible candidates and to the invisible pool (of n_seen and
+    n_blind candidates): the pool gets up to `share`, the estimator keeps at least one slot whenever it sees a
+    candidate (it is the point of the loop), and a pool with too few candidates leaves its slots to the other."""
+    blind = min(share, n_blind, k - 1 if n_seen else k)
+    seen = min(k - blind, n_seen)
+    return seen, min(k - seen, n_blind)
+
+
 def _check_estimator(flag: str, name: str, options: dict[str, Any]) -> None:
     from estimators import list_estimators
 
@@ -709,10 +718,7 @@ class _Search:
                                strict=True):
                 info[i]["blind_prediction"] = float(pred.value)
             blind = sorted(blind, key=lambda i: (-info[i]["blind_prediction"], i))
-        # the estimator keeps at least one slot whenever it sees a candidate: it is the point of the loop
-        n_blind = min(c.invisible_slots, len(blind), k - 1 if seen else k)
-        n_seen = min(k - n_blind, len(seen))
-        n_blind = min(k - n_seen, len(blind))  # a pool with too few candidates leaves its slots to the other
+        n_seen, n_blind = slot_counts(len(seen), len(blind), k, c.invisible_slots)
         return info, [(i, "visible") for i in seen[:n_seen]] + [(i, "invisible") for i in blind[:n_blind]]
 
     # -- the loop ----------------------------------------------------------------------------
