@@ -39,20 +39,20 @@ from pathlib import Path
 import numpy as np
 from scipy.stats import spearmanr
 
-from estimators import improvement
-from optimizer.evidence import INVISIBLE, NOOP, TWIN, VISIBLE, classify, visited_states
+from optimizer.evidence import FLAT, INVISIBLE, VISIBLE, judge, predict_visible
 from optimizer.mutations import MutationContext, neighbourhood, observation_counts, operator_of, transition_activity
 from optimizer.search import slot_counts
 from sim.engine import transition_draws
-from sim.fsm import emit_fsm, parse_fsm
+from sim.fsm import parse_fsm
 from sim.replay import replay_variant
 from sim.runner import SimJob, derive_seeds, run_many, score_job
 
 HERE = Path(__file__).parent
 SCENARIOS = {"foraging-random": ("foraging", 4, (0.25, 0.6)), "foraging-elite": ("foraging", 4, (0.5,)),
              "aggregation-random": ("aggregation", 3, (0.25, 0.6)), "shelter-random": ("shelter", 3, (0.25, 0.6))}
-TRACE_RUNS, FRESH_RUNS, K, INVISIBLE_SLOTS, DRAWS = 10, 8, 6, 4, 200
+TRACE_RUNS, FRESH_RUNS, K, INVISIBLE_SLOTS, DRAWS, NEIGHBOURHOODS = 10, 8, 6, 4, 200, 3
 BASES = HERE / "results" / "ranking_probe_bases.json"
+PREDICTED = ("delta", "lower", "upper", "p_improve", "expected_gain")  # the prediction fields the rules read
 
 
 def climb_points(log: Path, fractions: tuple[float, ...]) -> list[str]:
@@ -80,26 +80,29 @@ def bases() -> list[dict]:
     return out
 
 
-def neighbourhood_of(base: dict, index: int, workers: int) -> list[dict]:
-    """The base's candidates as the search sees them: evidence, prediction (visible ones)."""
+def hood_key(index: int, draw: int) -> str:
+    """Cache key of a base's `draw`-th neighbourhood (the first keeps the key of the one-neighbourhood probe)."""
+    return str(index) if draw == 0 else f"{index}.{draw}"
+
+
+def neighbourhoods_of(base: dict, index: int, draws: int, workers: int) -> list[list[dict]]:
+    """`draws` neighbourhoods of the base, from the same traces, as the search sees them: evidence, prediction."""
     fsm = parse_fsm(base["fsm"])
     seeds = derive_seeds(1000 + index, TRACE_RUNS)
     traces = run_many(fsm, base["mission"], seeds, workers=workers)
     ctx = MutationContext(activity=transition_activity(traces), observations=observation_counts(traces))
-    variants = neighbourhood(fsm, np.random.default_rng([7, index]), 30, mix="cued", context=ctx)
-    visited = visited_states(traces)
-    draws = [transition_draws(base["mission"], s, 2500, 20) for s in seeds]
+    choice_draws = [transition_draws(base["mission"], s, 2500, 20) for s in seeds]
+
+    def is_twin(v) -> bool:
+        return all(replay_variant(traces.run(i), fsm, v, d) is not None for i, d in enumerate(choice_draws))
+
     out = []
-    for v in variants:
-        evidence = classify(fsm, v, visited)
-        if evidence != NOOP and all(replay_variant(traces.run(i), fsm, v, draws[i]) is not None
-                                    for i in range(len(seeds))):
-            evidence = TWIN
-        out.append({"fsm": emit_fsm(v.fsm, with_id=False), "operator": operator_of(v.label), "evidence": evidence})
-    visible = [i for i, c in enumerate(out) if c["evidence"] == VISIBLE]
-    for i, imp in zip(visible, improvement("dwis", fsm, [variants[i] for i in visible], traces), strict=True):
-        out[i].update(delta=float(imp.delta), lower=float(imp.lower), p_improve=float(imp.p_improve),
-                      evidence="flat" if imp.flat else VISIBLE)
+    for j in range(draws):
+        variants = neighbourhood(fsm, np.random.default_rng([7, index] + [j] * (j > 0)), 30, mix="cued", context=ctx)
+        info = judge(fsm, variants, traces, (), is_twin)  # (the search's `known` FSMs are not the probe's concern)
+        predict_visible(info, fsm, variants, traces, "dwis", {})
+        out.append([{"fsm": c["fsm"], "operator": operator_of(c["label"]), "evidence": c["evidence"],
+                     **{k: c[k] for k in PREDICTED if k in c}} for c in info])
     return out
 
 
@@ -116,7 +119,7 @@ def split_rule(key: str | None, invisible_slots: int = INVISIBLE_SLOTS, top_half
     slots to the other."""
     def rule(cands: list[dict], rng: np.random.Generator) -> list[int]:
         seen = [i for i, c in enumerate(cands) if c["evidence"] == VISIBLE]
-        blind = [i for i, c in enumerate(cands) if c["evidence"] in (INVISIBLE, "flat")]
+        blind = [i for i, c in enumerate(cands) if c["evidence"] in (INVISIBLE, FLAT)]
         if top_half and seen:
             median = np.median([cands[i]["delta"] for i in seen])
             seen = [i for i in seen if cands[i]["delta"] > median] or seen
@@ -131,13 +134,13 @@ def ranked_then_random_rule(key: str, ranked: int = K - INVISIBLE_SLOTS) -> Rule
     def rule(cands: list[dict], rng: np.random.Generator) -> list[int]:
         seen = sorted((i for i, c in enumerate(cands) if c["evidence"] == VISIBLE), key=lambda i: -cands[i][key])
         top = seen[:ranked]
-        rest = [i for i, c in enumerate(cands) if c["evidence"] in (VISIBLE, INVISIBLE, "flat") and i not in top]
+        rest = [i for i, c in enumerate(cands) if c["evidence"] in (VISIBLE, INVISIBLE, FLAT) and i not in top]
         return top + _random(rest, rng, K - len(top))
     return rule
 
 
 def random_rule(cands: list[dict], rng: np.random.Generator) -> list[int]:
-    return _random([i for i, c in enumerate(cands) if c["evidence"] in (VISIBLE, INVISIBLE, "flat")], rng, K)
+    return _random([i for i, c in enumerate(cands) if c["evidence"] in (VISIBLE, INVISIBLE, FLAT)], rng, K)
 
 
 def screen_rule(quantile: float) -> Rule:
@@ -145,7 +148,7 @@ def screen_rule(quantile: float) -> Rule:
     def rule(cands: list[dict], rng: np.random.Generator) -> list[int]:
         seen = [i for i, c in enumerate(cands) if c["evidence"] == VISIBLE]
         cut = np.quantile([cands[i]["delta"] for i in seen], quantile) if seen else 0.0
-        pool = [i for i, c in enumerate(cands) if c["evidence"] in (INVISIBLE, "flat")
+        pool = [i for i, c in enumerate(cands) if c["evidence"] in (INVISIBLE, FLAT)
                 or (c["evidence"] == VISIBLE and c["delta"] >= cut)]
         return _random(pool, rng, K)
     return rule
@@ -156,6 +159,8 @@ RULES: dict[str, Rule] = {
     "2 visible by delta + 4 invisible (default)": split_rule("delta"),
     "2 visible by lower bound + 4 invisible": split_rule("lower"),
     "2 visible by p_improve + 4 invisible": split_rule("p_improve"),
+    "2 visible by expected gain + 4 invisible": split_rule("expected_gain"),
+    "2 visible by upper bound + 4 invisible": split_rule("upper"),
     "2 visible at random + 4 invisible": split_rule(None),
     "4 visible by delta + 2 invisible": split_rule("delta", 2),
     "4 visible by p_improve + 2 invisible": split_rule("p_improve", 2),
@@ -163,10 +168,13 @@ RULES: dict[str, Rule] = {
     "4 visible at random from the top half + 2 invisible": split_rule(None, 2, top_half=True),
     "6 visible by delta (plain top-k)": split_rule("delta", 0),
     "6 visible by p_improve": split_rule("p_improve", 0),
+    "6 visible by expected gain": split_rule("expected_gain", 0),
+    "6 visible by upper bound": split_rule("upper", 0),
     "6 visible at random": split_rule(None, 0),
     "6 visible at random from the top half": split_rule(None, 0, top_half=True),
     "2 visible by delta + 4 at random over the rest": ranked_then_random_rule("delta"),
     "2 visible by p_improve + 4 at random over the rest": ranked_then_random_rule("p_improve"),
+    "2 visible by expected gain + 4 at random over the rest": ranked_then_random_rule("expected_gain"),
     "1 visible by delta + 5 at random over the rest": ranked_then_random_rule("delta", 1),
     "random, bottom quarter of visible screened out": screen_rule(0.25),
     "random, bottom half of visible screened out": screen_rule(0.5),
@@ -184,6 +192,7 @@ def pick_value(picks: list[int], gains_a: np.ndarray, gains_b: np.ndarray) -> fl
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--neighbourhoods", type=int, default=NEIGHBOURHOODS, help="neighbourhoods drawn per base")
     args = ap.parse_args()
     t0 = time.time()
     run_dir = HERE / "runs" / "ranking_probe"
@@ -196,14 +205,17 @@ def main() -> None:
             done[row["mission"], row["fsm"], row["seed"]] = row["score"]
     all_bases = bases()
     cands = json.loads(hoods.read_text()) if hoods.exists() else {}
+    keys = [[hood_key(i, j) for j in range(args.neighbourhoods)] for i in range(len(all_bases))]
     for i, b in enumerate(all_bases):  # traces are cheap next to the measurements: kept as the predictions only
-        if str(i) not in cands:
-            cands[str(i)] = neighbourhood_of(b, i, args.workers)
+        stale = [k for k in keys[i] if k not in cands or any(c["evidence"] == VISIBLE and "upper" not in c
+                                                              for c in cands[k])]
+        if stale:  # deterministic: a recomputed neighbourhood is the cached one, with any new prediction fields
+            cands.update(zip(keys[i], neighbourhoods_of(b, i, args.neighbourhoods, args.workers), strict=True))
             hoods.write_text(json.dumps(cands))
     fresh = derive_seeds(2000, FRESH_RUNS)
     jobs = [SimJob(t, b["mission"], s) for i, b in enumerate(all_bases)
-            for t in dict.fromkeys([b["fsm"], *(c["fsm"] for c in cands[str(i)] if c["evidence"] in
-                                                (VISIBLE, INVISIBLE, "flat"))])
+            for t in dict.fromkeys([b["fsm"], *(c["fsm"] for k in keys[i] for c in cands[k] if c["evidence"] in
+                                                (VISIBLE, INVISIBLE, FLAT))])
             for s in fresh if (b["mission"], t, s) not in done]
     with store.open("a") as f, ProcessPoolExecutor(args.workers) as pool:
         futures = {pool.submit(score_job, job): job for job in jobs}
@@ -219,43 +231,44 @@ def main() -> None:
             f.write(json.dumps({"wall_s": round(time.time() - t0, 1), "runs": len(jobs),
                                 "workers": args.workers}) + "\n")
     calls = [json.loads(line) for line in sessions.read_text().splitlines()]
-    report(all_bases, cands, done, fresh, f"# wall {sum(c['wall_s'] for c in calls):.0f} s over {len(calls)} "
+    report(all_bases, keys, cands, done, fresh, f"# wall {sum(c['wall_s'] for c in calls):.0f} s over {len(calls)} "
            f"call(s) that simulated, {sum(c['runs'] for c in calls)} runs measured "
            f"(and {TRACE_RUNS} trace runs per base)")
 
 
-def report(all_bases: list[dict], cands: dict, done: dict, fresh: list[int], cost: str) -> None:
+def report(all_bases: list[dict], keys: list[list[str]], cands: dict, done: dict, fresh: list[int],
+           cost: str) -> None:
     half = FRESH_RUNS // 2
-    lines = ["# benchmarks/ranking_probe.py: every open candidate of one neighbourhood per base measured on "
-             f"{FRESH_RUNS} fresh seeds", f"# {date.today()}, python {platform.python_version()}; 2500 steps, "
-             f"20 robots; predictions from {TRACE_RUNS} runs of the base (D_WIS, mix cued)", cost]
+    lines = [f"# benchmarks/ranking_probe.py: every open candidate of {len(keys[0])} neighbourhood(s) per base "
+             f"measured on {FRESH_RUNS} fresh seeds", f"# {date.today()}, python {platform.python_version()}; "
+             f"2500 steps, 20 robots; predictions from {TRACE_RUNS} runs of the base (D_WIS, mix cued)", cost]
     by_scenario: dict[str, list[dict]] = {}
     for i, b in enumerate(all_bases):
-        cs = cands[str(i)]
         base = np.array([done[b["mission"], b["fsm"], s] for s in fresh])
-        for c in cs:
-            if c["evidence"] in (VISIBLE, INVISIBLE, "flat"):
+        hoods = [cands[k] for k in keys[i]]
+        for c in (c for cs in hoods for c in cs):
+            if c["evidence"] in (VISIBLE, INVISIBLE, FLAT):
                 c["gain"] = np.array([done[b["mission"], c["fsm"], s] for s in fresh]) - base
-        by_scenario.setdefault(b["scenario"], []).append({"base": b, "cands": cs, "mean": float(base.mean())})
+        by_scenario.setdefault(b["scenario"], []).append({"base": b, "hoods": hoods, "mean": float(base.mean())})
     lines.append("\n## 1. candidates by evidence and prediction: mean paired gain over the base on the fresh seeds, "
                  "share that improve, and kept gain (the gain on the last half of the seeds of a candidate whose "
                  "gain on the first half is positive, else 0: what one candidate adds to a race)")
     for name, items in by_scenario.items():
         lines.append(f"{name} ({len(items)} bases, base means "
                      f"{', '.join(format(it['mean'], '.3g') for it in items)})")
-        rows = [c for it in items for c in it["cands"] if "gain" in c]
-        groups = {"invisible": [c for c in rows if c["evidence"] in (INVISIBLE, "flat")],
+        rows = [c for it in items for cs in it["hoods"] for c in cs if "gain" in c]
+        groups = {"invisible": [c for c in rows if c["evidence"] in (INVISIBLE, FLAT)],
                   "visible": [c for c in rows if c["evidence"] == VISIBLE]}
-        for it in items:  # each base's visible candidates split at its own median prediction
-            seen = [c for c in it["cands"] if c["evidence"] == VISIBLE]
+        for cs in (cs for it in items for cs in it["hoods"]):  # visible candidates split at their hood's median
+            seen = [c for c in cs if c["evidence"] == VISIBLE]
             if seen:
                 med = np.median([c["delta"] for c in seen])
                 top = max(seen, key=lambda c: c["delta"])
-                groups.setdefault("  visible, predicted above the base's median", []).extend(
+                groups.setdefault("  visible, predicted above the hood's median", []).extend(
                     c for c in seen if c["delta"] > med)
                 groups.setdefault("  visible, predicted at or below it", []).extend(
                     c for c in seen if c["delta"] <= med)
-                groups.setdefault("  visible, the base's top prediction", []).append(top)
+                groups.setdefault("  visible, the hood's top prediction", []).append(top)
         for g, cs in groups.items():
             if cs:
                 gain = np.array([c["gain"].mean() for c in cs])
@@ -263,31 +276,34 @@ def report(all_bases: list[dict], cands: dict, done: dict, fresh: list[int], cos
                 lines.append(f"  {g:46s} n={len(cs):4d}  mean gain {gain.mean():+9.4g}  improves: "
                              f"{np.mean(gain > 0):4.0%}  kept gain {kept:+9.4g}")
     lines.append(f"\n## 2. rules picking {K} per neighbourhood: the fresh gain the search would keep "
-                 "(mean over bases [95% bootstrap])")
+                 "(mean over bases of the mean over their neighbourhoods [95% bootstrap over bases])")
     rng = np.random.default_rng(0)
     for name, items in by_scenario.items():
         lines.append(name)
         for rule_name, rule in RULES.items():
             values = []
             for it in items:
-                cs = it["cands"]
-                ga = np.array([c["gain"][:half].mean() if "gain" in c else -np.inf for c in cs])
-                gb = np.array([c["gain"][half:].mean() if "gain" in c else 0.0 for c in cs])
-                draws = np.random.default_rng(1)
-                values.append(np.mean([pick_value(rule(cs, draws), ga, gb) for _ in range(DRAWS)]))
+                per_hood = []
+                for cs in it["hoods"]:
+                    ga = np.array([c["gain"][:half].mean() if "gain" in c else -np.inf for c in cs])
+                    gb = np.array([c["gain"][half:].mean() if "gain" in c else 0.0 for c in cs])
+                    draws = np.random.default_rng(1)
+                    per_hood.append(np.mean([pick_value(rule(cs, draws), ga, gb) for _ in range(DRAWS)]))
+                values.append(np.mean(per_hood))
             v = np.array(values)
             boots = [rng.choice(v, len(v)).mean() for _ in range(2000)]
             lo, hi = np.percentile(boots, [2.5, 97.5])
             lines.append(f"  {rule_name:48s} {v.mean():+9.4g} [{lo:+.4g}, {hi:+.4g}]")
-    lines.append("\n## 3. within-base Spearman of the visible candidates' predictions with their measured mean gain "
-                 "(bases with at least 5 visible candidates; mean over bases)")
+    lines.append("\n## 3. within-neighbourhood Spearman of the visible candidates' predictions with their measured "
+                 "mean gain (neighbourhoods with at least 5 visible candidates; mean over them)")
     for name, items in by_scenario.items():
         cells = []
-        for key in ("delta", "lower", "p_improve"):
-            rhos = [spearmanr([c[key] for c in seen], [c["gain"].mean() for c in seen])[0] for it in items
-                    if len(seen := [c for c in it["cands"] if c["evidence"] == VISIBLE]) >= 5]
+        for key in ("delta", "lower", "upper", "p_improve", "expected_gain"):
+            rhos = [spearmanr([c[key] for c in seen], [c["gain"].mean() for c in seen])[0]
+                    for it in items for cs in it["hoods"]
+                    if len(seen := [c for c in cs if c["evidence"] == VISIBLE]) >= 5]
             cells.append(f"{key} {np.nanmean(rhos):+.2f}")
-        lines.append(f"  {name:20s} {'; '.join(cells)} ({len(rhos)} bases)")
+        lines.append(f"  {name:20s} {'; '.join(cells)} ({len(rhos)} neighbourhoods)")
     out = HERE / "results" / "ranking_probe.txt"
     out.write_text("\n".join(lines) + "\n")
     print("\n".join(lines))

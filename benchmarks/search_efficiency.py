@@ -205,6 +205,10 @@ class SearchRecords:
     def get(self, scenario: str, arm: str, seed: int) -> dict[str, Any] | None:
         return self.records.get((scenario, arm, seed))
 
+    def seeds(self, scenario: str, arm: str) -> int:
+        """One past the highest seed recorded for the arm (0 if none)."""
+        return max((seed + 1 for sc, a, seed in self.records if (sc, a) == (scenario, arm)), default=0)
+
     def put(self, scenario: str, arm: str, seed: int, trajectory: list[tuple[int, str]], points: list[int],
             scores: list[float | None], wall_s: float | None = None) -> None:
         old = self.get(scenario, arm, seed) or {}
@@ -298,6 +302,12 @@ def run_arm(scenario: Scenario, arm: str, seed: int, scale: Scale, runs_dir: Pat
     return out, time.perf_counter() - started
 
 
+def searched(arm_dir: Path) -> int:
+    """One past the highest seed with a run directory under `arm_dir` (0 if none)."""
+    found = [int(d.name.removeprefix("seed-")) for d in arm_dir.glob("seed-*") if d.name[5:].isdigit()]
+    return max(found, default=-1) + 1
+
+
 def trajectory_of(arm: str, out: Path) -> list[tuple[int, str]]:
     if arm == "irace":
         from benchmarks.irace.run_irace import trajectory
@@ -338,6 +348,7 @@ def report(scale_name: str, scale: Scale, runs_dir: Path, pool: ProcessPoolExecu
              "# median over search seeds [min, max]; with n seeds the range covers the median with probability "
              "1 - 2^(1-n) (94% at 5, 75% at 3); runs spent: search runs only (test runs are extra)"]
     figure: dict[str, dict[str, tuple[list[int], np.ndarray]]] = {}
+    seeds_of: dict[str, dict[str, list[int]]] = {}  # the search seed of each row of figure's curves
     for sc in scale.scenarios:
         points = checkpoints(sc.budget)
         lines.append(f"\n## {sc.name} ({sc.mission}, budget {sc.budget}, start: "
@@ -345,8 +356,8 @@ def report(scale_name: str, scale: Scale, runs_dir: Path, pool: ProcessPoolExecu
         lines.append(f"{'arm':10s} {'done':>5s}  checkpoints (runs): " + " ".join(str(p) for p in points))
         figure[sc.name] = {}
         for arm in sc.arms:
-            rows = []
-            for seed in range(sc.seeds):
+            rows, planned = [], max(sc.seeds, records.seeds(sc.name, arm), searched(runs_dir / sc.name / arm))
+            for seed in range(planned):
                 out = runs_dir / sc.name / arm / f"seed-{seed}"
                 if finished(arm, out):
                     traj = trajectory_of(arm, out)
@@ -354,8 +365,9 @@ def report(scale_name: str, scale: Scale, runs_dir: Path, pool: ProcessPoolExecu
                 found = records.get(sc.name, arm, seed)
                 if found is not None and found["checkpoints"] == points:
                     rows.append(found["test_curve"])
+                    seeds_of.setdefault(sc.name, {}).setdefault(arm, []).append(seed)
             if not rows:
-                lines.append(f"{arm:10s} {0:>2d}/{sc.seeds:<2d} (not run yet)")
+                lines.append(f"{arm:10s} {0:>2d}/{planned:<2d} (not run yet)")
                 continue
             curves = np.array([[np.nan if v is None else v for v in row] for row in rows], dtype=float)
             med = np.nanmedian(curves, axis=0)
@@ -363,9 +375,9 @@ def report(scale_name: str, scale: Scale, runs_dir: Path, pool: ProcessPoolExecu
             digits = 3 if np.nanmax(np.abs(curves)) < 10 else 1  # aggregation scores are fractions
             cells = " ".join(f"{m:.{digits}f} [{a:.{digits}f}, {b:.{digits}f}]" for m, a, b in zip(med, lo, hi,
                                                                                           strict=True))
-            lines.append(f"{arm:10s} {len(rows):>2d}/{sc.seeds:<2d} {cells}")
+            lines.append(f"{arm:10s} {len(rows):>2d}/{planned:<2d} {cells}")
             figure[sc.name][arm] = (points, curves)
-    lines += targets(figure)
+    lines += targets(figure, seeds_of)
     if wall:
         lines.append("\n# wall time of the searches run by this invocation (s): "
                      + ", ".join(f"{k} {v:.0f}" for k, v in wall.items()))
@@ -399,8 +411,11 @@ def wall_times(logs: list[Path]) -> list[str]:
     return out
 
 
-def targets(figure: dict[str, dict[str, tuple[list[int], np.ndarray]]]) -> list[str]:
-    """The issue's targets, read off the medians; 'separate' only where the [min, max] bands do not overlap."""
+def targets(figure: dict[str, dict[str, tuple[list[int], np.ndarray]]],
+            seeds_of: dict[str, dict[str, list[int]]]) -> list[str]:
+    """The issue's targets, read off the medians; 'separate' only where the [min, max] bands do not overlap.
+    "No worse than random" is also tested seed by seed (`paired_worse`): two arms' searches of one seed start
+    from the same designs."""
     out = ["\n## targets (medians over the seeds run so far; n = seeds per arm)"]
 
     def final(scenario: str, arm: str) -> tuple[float, float, float, int] | None:
@@ -447,8 +462,35 @@ def targets(figure: dict[str, dict[str, tuple[list[int], np.ndarray]]]) -> list[
                     rm = np.nanmedian(arms[random_][1], axis=0)
                     worse = [p for p, a, b in zip(arms[default][0], dm, rm, strict=True) if a < b]
                     out.append(f"- {scenario}: {default} no worse than {random_} at every checkpoint: "
-                               f"{'met' if not worse else 'missed at ' + ', '.join(map(str, worse))}")
+                               f"{'met' if not worse else 'missed at ' + ', '.join(map(str, worse))}; "
+                               + paired_worse(arms[default], arms[random_], seeds_of[scenario][default],
+                                              seeds_of[scenario][random_]))
     return out
+
+
+def paired_worse(a: tuple[list[int], np.ndarray], b: tuple[list[int], np.ndarray], seeds_a: list[int],
+                 seeds_b: list[int], alpha: float = 0.05) -> str:
+    """Arm a against arm b over the search seeds both ran: at the last checkpoint, on how many seeds a is below b
+    and the one-sided Wilcoxon signed-rank p-value of "a is worse"; then the checkpoints where that p is below
+    `alpha` (none: a is not shown worse). Exact p-values; from 6 common seeds on one can fall below 5%."""
+    from scipy.stats import wilcoxon
+
+    common = sorted(set(seeds_a) & set(seeds_b))
+    if len(common) < 3:
+        return f"paired: {len(common)} common seeds, too few"
+    rows_a = a[1][[seeds_a.index(s) for s in common]]
+    rows_b = b[1][[seeds_b.index(s) for s in common]]
+    diff = rows_a - rows_b
+
+    def p_worse(d: np.ndarray) -> float:
+        d = d[~np.isnan(d)]
+        return 1.0 if not np.any(d) else float(wilcoxon(d, alternative="less", zero_method="zsplit").pvalue)
+
+    ps = [p_worse(diff[:, j]) for j in range(diff.shape[1])]
+    worse = [str(p) for p, q in zip(a[0], ps, strict=True) if q < alpha]
+    return (f"paired over {len(common)} seeds: below on {int(np.sum(diff[:, -1] < 0))} at the end "
+            f"(one-sided Wilcoxon p = {ps[-1]:.2f}); worse at 5% at "
+            f"{', '.join(worse) if worse else 'no checkpoint'}")
 
 
 def _bands(a: tuple[float, float, float, int], b: tuple[float, float, float, int]) -> str:
@@ -509,6 +551,8 @@ def main() -> None:
     parser.add_argument("--scenarios", nargs="+", help="only these scenarios (default: all of the scale)")
     parser.add_argument("--arms", nargs="+", help="only these arms")
     parser.add_argument("--report-only", action="store_true", help="no new searches: tables and figures so far")
+    parser.add_argument("--seeds", type=int, help="search seeds per chosen scenario and arm (default: the "
+                        "scenario's own); more seeds tighten a comparison, and the report reads every seed recorded")
     parser.add_argument("--wall-log", type=Path, nargs="+", help="the stdout logs of the runs: their wall times go "
                         "in the report")
     args = parser.parse_args()
@@ -522,10 +566,10 @@ def main() -> None:
     records = SearchRecords(records_path(args.scale))
     with ProcessPoolExecutor(args.workers) as pool:
         if not args.report_only:
-            for seed in range(max(sc.seeds for sc in chosen)):  # seed by seed: a partial run covers every arm
-                for sc in chosen:
+            for seed in range(max(args.seeds or sc.seeds for sc in chosen)):  # seed by seed: a partial run
+                for sc in chosen:                                                # covers every arm
                     for arm in sc.arms:
-                        if seed >= sc.seeds or (args.arms and arm not in args.arms):
+                        if seed >= (args.seeds or sc.seeds) or (args.arms and arm not in args.arms):
                             continue
                         out, spent = run_arm(sc, arm, seed, scale, runs_dir, pool)
                         if spent is not None:

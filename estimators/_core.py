@@ -522,6 +522,7 @@ class Improvement:
     p_improve: float  # share of resamples with delta > 0
     expected_gain: float  # mean over resamples of max(delta, 0)
     lower: float  # the (1 - level) / 2 quantile of delta
+    upper: float  # the (1 + level) / 2 quantile of delta
     ess: float | None
     flat: bool
 
@@ -547,6 +548,7 @@ def estimate_improvement(nb: Neighbourhood, name: str, options: Mapping[str, Any
         scale = max(1.0, float(np.abs(base).max()))
         out.append(Improvement(value=float(row[0]), delta=float(delta[0]), p_improve=float(np.mean(boot > 0)),
                                expected_gain=float(np.mean(np.maximum(boot, 0.0))),
-                               lower=float(np.quantile(boot, alpha)), ess=st.ess,
+                               lower=float(np.quantile(boot, alpha)), upper=float(np.quantile(boot, 1.0 - alpha)),
+                               ess=st.ess,
                                flat=bool(np.all(np.abs(delta) <= 1e-9 * scale))))
     return out

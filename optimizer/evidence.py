@@ -19,14 +19,19 @@ so racing it would copy the current's scores.
 
 from __future__ import annotations
 
+from collections.abc import Callable, Container, Mapping
 from dataclasses import replace
+from typing import Any
 
 import numpy as np
 
-from sim.fsm import FSM, Variant
+from sim.fsm import FSM, Variant, emit_fsm
 from sim.trace import TraceSet
 
 NOOP, VISIBLE, INVISIBLE, TWIN = "noop", "visible", "invisible", "twin"
+DUPLICATE = "duplicate"  # an FSM already measured
+FLAT = "flat"  # structurally visible, but the traces hold no evidence (the estimator's delta is 0 in every resample)
+CLOSED = (DUPLICATE, NOOP, TWIN)  # racing these buys nothing: never simulated
 
 
 def visited_states(traces: TraceSet) -> set[int]:
@@ -74,3 +79,36 @@ def classify(fsm: FSM, variant: Variant, visited: set[int]) -> str:
         if m[s] is not None and any(tr.target in new_states for tr in variant.fsm.states[m[s]].transitions):
             return INVISIBLE  # a visited state now leads into a state the traces know nothing of
     return VISIBLE
+
+
+def judge(fsm: FSM, variants: list[Variant], traces: TraceSet, known: Container[str],
+          is_twin: Callable[[Variant], bool]) -> list[dict]:
+    """Each candidate as the search logs it: its FSM text, label and evidence (`DUPLICATE` of a `known` FSM,
+    `NOOP`, `TWIN` when `is_twin`, else `classify`'s)."""
+    visited = visited_states(traces)
+    info = []
+    for v in variants:
+        text = emit_fsm(v.fsm, with_id=False)
+        evidence = DUPLICATE if text in known else classify(fsm, v, visited)
+        if evidence not in (DUPLICATE, NOOP) and is_twin(v):
+            evidence = TWIN  # the current's run on every seed: racing it would only copy its scores
+        info.append({"fsm": text, "label": v.label, "evidence": evidence})
+    return info
+
+
+def predict_visible(info: list[dict], fsm: FSM, variants: list[Variant], traces: TraceSet, estimator: str,
+                    options: Mapping[str, Any]) -> None:
+    """Add the estimator's predicted gain over `fsm` (`estimators.improvement`) to every `VISIBLE` item of
+    `judge`'s `info`, in place; one whose traces hold no evidence becomes `FLAT`."""
+    from estimators import improvement
+
+    visible = [i for i, item in enumerate(info) if item["evidence"] == VISIBLE]
+    if not visible:
+        return
+    for i, imp in zip(visible, improvement(estimator, fsm, [variants[i] for i in visible], traces, **options),
+                      strict=True):
+        info[i].update(prediction=imp.value, delta=imp.delta, p_improve=imp.p_improve,
+                       expected_gain=imp.expected_gain, lower=imp.lower, upper=imp.upper,
+                       ess=None if imp.ess is None else float(imp.ess))
+        if imp.flat:
+            info[i]["evidence"] = FLAT

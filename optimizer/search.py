@@ -46,7 +46,7 @@ from typing import Any
 
 import numpy as np
 
-from optimizer.evidence import INVISIBLE, NOOP, TWIN, VISIBLE, classify, visited_states
+from optimizer.evidence import CLOSED, FLAT, INVISIBLE, VISIBLE, judge, predict_visible
 from optimizer.mutations import (
     MIXES,
     OPERATORS,
@@ -668,16 +668,9 @@ class _Search:
                 k: int) -> tuple[list[dict], list[tuple[int, str]]]:
         """Every candidate's evidence and prediction (to log), and the (index, slot) of those to race."""
         c = self.c
-        visited = visited_states(traces)
-        info: list[dict] = []
-        for v in variants:
-            text = emit_fsm(v.fsm, with_id=False)
-            evidence = "duplicate" if text in self.known else classify(current, v, visited)
-            if evidence not in ("duplicate", NOOP) and c.replay and all(self._replay(v, seed) is not None
-                                                                        for seed in self.seeds):
-                evidence = TWIN  # the current's run on every seed: racing it would only copy its scores
-            info.append({"fsm": text, "label": v.label, "evidence": evidence})
-        open_ = [i for i, item in enumerate(info) if item["evidence"] not in ("duplicate", NOOP, TWIN)]
+        info = judge(current, variants, traces, self.known,
+                     lambda v: c.replay and all(self._replay(v, seed) is not None for seed in self.seeds))
+        open_ = [i for i, item in enumerate(info) if item["evidence"] not in CLOSED]
         if c.estimator in RANKERS:
             if c.estimator == "random":
                 order = [open_[j] for j in rng.permutation(len(open_))]
@@ -689,26 +682,16 @@ class _Search:
                     info[i]["truth"] = float(t.mean())
                 order = sorted(open_, key=lambda i: (-info[i]["truth"], i))
             return info, [(i, c.estimator) for i in order[:k]]
-        visible = [i for i in open_ if info[i]["evidence"] == VISIBLE]
-        if visible:
-            from estimators import improvement
-
-            for i, imp in zip(visible, improvement(c.estimator, current, [variants[i] for i in visible], traces,
-                                                   **c.estimator_options), strict=True):
-                info[i].update(prediction=imp.value, delta=imp.delta, p_improve=imp.p_improve,
-                               expected_gain=imp.expected_gain, lower=imp.lower,
-                               ess=None if imp.ess is None else float(imp.ess))
-                if imp.flat:
-                    info[i]["evidence"] = "flat"  # structurally visible, but the traces hold no evidence
+        predict_visible(info, current, variants, traces, c.estimator, c.estimator_options)
         key = {"ei": "expected_gain", "p-improve": "p_improve", "lcb": "lower", "estimate": "delta"}[c.rank_by]
-        seen = sorted((i for i in visible if info[i]["evidence"] == VISIBLE),
+        seen = sorted((i for i in open_ if info[i]["evidence"] == VISIBLE),
                       key=lambda i: (-info[i][key], -info[i]["delta"], i))
         if c.share_pool == "open":  # the ranked slots first, the share at random over every other open candidate
             ranked = seen[:max(k - c.invisible_slots, 1)]
             rest = [i for i in open_ if i not in ranked]
             rest = [rest[j] for j in rng.permutation(len(rest))]
             return info, [(i, "visible") for i in ranked] + [(i, "open") for i in rest[:k - len(ranked)]]
-        blind = [i for i in open_ if info[i]["evidence"] in (INVISIBLE, "flat")]
+        blind = [i for i in open_ if info[i]["evidence"] in (INVISIBLE, FLAT)]
         if c.invisible_ranker == "random" or not blind:
             blind = [blind[j] for j in rng.permutation(len(blind))]
         else:

@@ -66,4 +66,4 @@ def test_improvement_is_flat_for_an_invisible_change_and_paired_for_a_visible_on
     flat, seen = improvement("dwis", fsm, [invisible, visible], traces)
     assert flat.flat and flat.delta == 0.0 and flat.p_improve == 0.0 and flat.expected_gain == 0.0
     assert not seen.flat and seen.delta != 0.0 and 0.0 <= seen.p_improve <= 1.0
-    assert seen.lower <= seen.delta + 1e-9 and seen.expected_gain >= 0.0
+    assert seen.lower <= seen.delta + 1e-9 and seen.lower <= seen.upper and seen.expected_gain >= 0.0

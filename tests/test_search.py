@@ -540,7 +540,7 @@ def test_rank_by_picks_its_own_key(tmp_path, monkeypatch, rank_by, best_first):
 
     def crafted(name, behaviour, targets, traces, **options):  # delta falls, expected gain rises, with the index
         return [Improvement(value=0.0, delta=-float(i), p_improve=0.5, expected_gain=float(i), lower=-float(i),
-                            ess=1.0, flat=False) for i in range(len(targets))]
+                            upper=float(i), ess=1.0, flat=False) for i in range(len(targets))]
 
     monkeypatch.setattr(estimators, "improvement", crafted)
     config = SearchConfig(**{**SMALL, "budget": 40, "top_k": 3, "invisible_slots": 1, "neighbours": 20,

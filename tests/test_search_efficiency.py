@@ -53,6 +53,39 @@ def test_the_report_keeps_a_search_whose_run_directory_is_gone(tmp_path, monkeyp
     assert " 1/2 " in row and row.endswith("0.300 [0.300, 0.300]")
 
 
+def test_the_report_counts_seeds_beyond_the_scenarios_own(tmp_path, monkeypatch):
+    """A search seed past the scenario's count (`--seeds`) is read from the records and counted."""
+    import benchmarks.search_efficiency as se
+
+    records = tmp_path / "searches.jsonl"
+    monkeypatch.setattr(se, "records_path", lambda scale_name: records)
+    monkeypatch.setattr(se, "_plot", lambda figure, path: None)
+    scale = se.Scale(60, 6, 4, 3, (se.Scenario("tiny", "aggregation", 80, 2, ("default",)),))
+    store = se.SearchRecords(records)
+    for seed in (0, 1, 3):
+        store.put("tiny", "default", seed, [(4, "A")], se.checkpoints(80), [0.1 * (seed + 1)] * 8)
+    row = next(line for line in se.report("tiny", scale, tmp_path / "runs", None, {}, "cmd").splitlines()
+               if line.startswith("default"))
+    assert " 3/4 " in row and row.endswith("0.200 [0.100, 0.400]")
+
+
+def test_paired_worse_aligns_seeds_and_calls_worse_only_when_every_pair_says_so():
+    import benchmarks.search_efficiency as se
+
+    points = [1, 2]
+    seeds = [0, 1, 2, 3, 4, 5]
+    a = np.array([[s, 10.0 + s] for s in seeds], dtype=float)  # below b at checkpoint 1 on every seed
+    b_rows = {s: [s + 1.0, 10.0 + s + (1 if s % 2 else -1)] for s in seeds}  # checkpoint 2: 3 up, 3 down
+    order = seeds[::-1]  # b's rows in another seed order: pairing must follow the seeds, not the rows
+    b = np.array([b_rows[s] for s in order])
+    text = se.paired_worse((points, a), (points, b), seeds, order)
+    assert text.startswith("paired over 6 seeds: below on 3 at the end")
+    assert text.endswith("worse at 5% at 1")  # 6 of 6 below: exact one-sided p = 1/64
+    assert "too few" in se.paired_worse((points, a[:2]), (points, b[:2]), [0, 1], [5, 4])
+    same = se.paired_worse((points, a), (points, a), seeds, seeds)
+    assert "p = 1.00" in same and same.endswith("no checkpoint")
+
+
 def test_ranking_probe_rules_and_pick_value_on_a_hand_made_neighbourhood():
     from benchmarks.ranking_probe import pick_value, random_rule, ranked_then_random_rule, split_rule
 
