@@ -162,6 +162,8 @@ RULES: dict[str, Rule] = {
     "2 visible by expected gain + 4 invisible": split_rule("expected_gain"),
     "2 visible by upper bound + 4 invisible": split_rule("upper"),
     "2 visible at random + 4 invisible": split_rule(None),
+    "2 visible by spread + 4 invisible": split_rule("spread"),
+    "2 visible by -delta + 4 invisible": split_rule("neg_delta"),
     "4 visible by delta + 2 invisible": split_rule("delta", 2),
     "4 visible by p_improve + 2 invisible": split_rule("p_improve", 2),
     "4 visible at random + 2 invisible": split_rule(None, 2),
@@ -171,6 +173,9 @@ RULES: dict[str, Rule] = {
     "6 visible by expected gain": split_rule("expected_gain", 0),
     "6 visible by upper bound": split_rule("upper", 0),
     "6 visible at random": split_rule(None, 0),
+    "6 visible by spread": split_rule("spread", 0),
+    "6 visible by -delta": split_rule("neg_delta", 0),
+    "6 visible by |delta|": split_rule("abs_delta", 0),
     "6 visible at random from the top half": split_rule(None, 0, top_half=True),
     "2 visible by delta + 4 at random over the rest": ranked_then_random_rule("delta"),
     "2 visible by p_improve + 4 at random over the rest": ranked_then_random_rule("p_improve"),
@@ -247,6 +252,8 @@ def report(all_bases: list[dict], keys: list[list[str]], cands: dict, done: dict
         base = np.array([done[b["mission"], b["fsm"], s] for s in fresh])
         hoods = [cands[k] for k in keys[i]]
         for c in (c for cs in hoods for c in cs):
+            if c["evidence"] == VISIBLE:
+                c.update(spread=c["upper"] - c["lower"], neg_delta=-c["delta"], abs_delta=abs(c["delta"]))
             if c["evidence"] in (VISIBLE, INVISIBLE, FLAT):
                 c["gain"] = np.array([done[b["mission"], c["fsm"], s] for s in fresh]) - base
         by_scenario.setdefault(b["scenario"], []).append({"base": b, "hoods": hoods, "mean": float(base.mean())})

@@ -28,7 +28,8 @@ Arms (--scale full: 2500 steps, 20 robots, --runs 10):
                       an occasional cue of their source, optimizer.mutations.add_cued_state),
                       cued-all (--mix cued-all: both add_state and add_cued_state)
     aggregation, shelter: from random starts, 3 seeds, budget 1000: default, random, irace
-    cued-open and cued-pi (the eighth run: --rank-by p-improve, cued-open also --share-pool open)
+    cued-open and cued-pi (the eighth run: --rank-by p-improve, cued-open also --share-pool open); cued-spread
+    (the ninth run: --rank-by spread)
     Every arm but the cued ones draws the mix `all`, the search's default before the seventh run
     (PREVIOUS_MIX), and every arm that names no --rank-by ranks by the point delta, the default
     before the eighth; `cued-pi` is the search's default since.
@@ -99,6 +100,7 @@ RANKER_OPTIONS: dict[str, dict[str, Any]] = {  # arm name -> SearchConfig option
     # candidate (visible ones included): benchmarks/ranking_probe.py (the eighth run)
     "cued-open": {"mix": "cued", "rank_by": "p-improve", "share_pool": "open"},
     "cued-pi": {"mix": "cued", "rank_by": "p-improve"},  # cued, its 2 ranked slots by probability of improvement
+    "cued-spread": {"mix": "cued", "rank_by": "spread"},  # (the ninth run) ... by the width of delta's interval
 }
 RANKER_OPTIONS = {arm: {**PREVIOUS_MIX, **options} for arm, options in RANKER_OPTIONS.items()}
 # The loop of the first full run (up to commit bd1344d): visible candidates ranked by expected
@@ -138,7 +140,8 @@ class Scale:
 FIFTH_RUN_ARMS = ("structural", "random-structural", "ranker-dawis", "visible1", "invisible-dr",  # every scenario
                   "param-twins", "random-param-twins",  # (the param-twins arms: the sixth run)
                   "cued", "random-cued", "cued-all",  # (the seventh run)
-                  "cued-open", "cued-pi")  # (the eighth run)
+                  "cued-open", "cued-pi",  # (the eighth run)
+                  "cued-spread")  # (the ninth run)
 SCALES = {
     "full": Scale(2500, 20, 10, 30, (
         Scenario("foraging-random", "foraging", 2000, 5, ("default", "random", "irace", "diverse", "random-diverse",

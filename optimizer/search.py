@@ -63,7 +63,12 @@ from sim.trace import Trace, TraceSet
 
 LOG_VERSION = 2
 RANKERS = ("random", "all", "oracle")  # besides every estimator name
-RANK_BY = ("estimate", "ei", "p-improve", "lcb")
+#: what the visible slots rank by, from `optimizer.evidence.predict_visible`'s fields: the point delta, expected gain,
+#: probability of improvement, lower bound, or spread (the width of delta's bootstrap interval: how far the change
+#: moves the traces' weights, whatever the sign; a race keeps the best and drops the bad cheaply, so it gains from
+#: the candidates most likely to differ from the current: benchmarks/ranking_probe.py)
+RANK_BY = {"estimate": lambda c: c["delta"], "ei": lambda c: c["expected_gain"], "p-improve": lambda c: c["p_improve"],
+           "lcb": lambda c: c["lower"], "spread": lambda c: c["upper"] - c["lower"]}
 PROGRESS = ("fresh", "accepted")
 SHARE_POOLS = ("invisible", "open")
 #: options added to SearchConfig after logs of this LOG_VERSION were written, with the value that reproduces how
@@ -683,9 +688,9 @@ class _Search:
                 order = sorted(open_, key=lambda i: (-info[i]["truth"], i))
             return info, [(i, c.estimator) for i in order[:k]]
         predict_visible(info, current, variants, traces, c.estimator, c.estimator_options)
-        key = {"ei": "expected_gain", "p-improve": "p_improve", "lcb": "lower", "estimate": "delta"}[c.rank_by]
+        key = RANK_BY[c.rank_by]
         seen = sorted((i for i in open_ if info[i]["evidence"] == VISIBLE),
-                      key=lambda i: (-info[i][key], -info[i]["delta"], i))
+                      key=lambda i: (-key(info[i]), -info[i]["delta"], i))
         if c.share_pool == "open":  # the ranked slots first, the share at random over every other open candidate
             ranked = seen[:max(k - c.invisible_slots, 1)]
             rest = [i for i in open_ if i not in ranked]

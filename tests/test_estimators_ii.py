@@ -312,3 +312,24 @@ def test_cli_search_rank_by_lcb(tmp_path, capsys):
     assert json.loads(capsys.readouterr().out)["estimator"] == "mis"
     log = [json.loads(line) for line in (tmp_path / "run" / "events.jsonl").read_text().splitlines()]
     assert all("interval" in c for e in log if e["event"] == "neighbourhood" for c in e["candidates"])
+
+
+def test_search_ranks_by_the_spread_of_the_predicted_gain(tmp_path):
+    """`--rank-by spread`: the visible slots take the widest bootstrap intervals of delta (the log holds both ends)."""
+    import json
+
+    from optimizer.search import SearchConfig, search
+
+    search(SearchConfig(**{**TINY, "rank_by": "spread"}, estimator="dwis", estimator_options={"n_boot": 50}),
+           tmp_path)
+    log = [json.loads(line) for line in (tmp_path / "events.jsonl").read_text().splitlines()]
+    ranked = 0
+    for e in (e for e in log if e["event"] == "neighbourhood"):
+        cands = e["candidates"]
+        visible = [i for i, c in enumerate(cands) if c["evidence"] == "visible"]
+        assert all(cands[i]["lower"] <= cands[i]["upper"] for i in visible)
+        raced = [i for i, slot in zip(e["chosen"], e["slots"], strict=True) if slot == "visible"]
+        by_spread = sorted(visible, key=lambda i: (cands[i]["lower"] - cands[i]["upper"], -cands[i]["delta"], i))
+        assert raced == by_spread[: len(raced)]
+        ranked += len(raced)
+    assert ranked
