@@ -9,20 +9,22 @@ and which selection rule buys the most.
 Bases: currents the `cued` searches of search_efficiency.py moved through (foraging from random
 starts and from elite 947, aggregation, shelter), taken at fixed points of each search's climb and
 frozen in benchmarks/results/ranking_probe_bases.json (a fresh checkout, which lacks the run
-directories, reuses them). For each base: its traces on the search's 10 seeds, one neighbourhood
-of 30 drawn as the search draws it (mix `cued`), every candidate classified and predicted as the
-search does (D_WIS, the paired bootstrap of `estimators.improvement`), and every open candidate
-(not a duplicate, no-op or twin) and the base measured on 8 fresh common seeds.
+directories, reuses them). For each base: its traces on the search's 10 seeds, `--neighbourhoods`
+(3; the first probe drew 1) neighbourhoods of 30 drawn as the search draws them (mix `cued`), every
+candidate classified and predicted as the search does (`optimizer.evidence.judge` and
+`predict_visible`: D_WIS, the paired bootstrap of `estimators.improvement`), and every open
+candidate (not a duplicate, no-op or twin) and the base measured on 8 fresh common seeds.
 
 Each rule then picks 6 candidates, as the search's top-k does; the search races them and keeps the
-best. The table scores a pick the way the search gains from it, without the winner's curse: the
+best (each neighbourhood on its own; a base's value is the mean over its neighbourhoods). The table
+scores a pick the way the search gains from it, without the winner's curse: the
 pick with the best paired gain on the first 4 fresh seeds counts with its gain on the other 4,
 when its first gain is positive (else 0: the search would keep the current). Random rules are
 averaged over 200 draws; the interval is a 95% bootstrap over bases.
 
 Resumable: every (FSM, seed) score goes to benchmarks/runs/ranking_probe/scores.jsonl as it completes.
 
-    .venv/bin/python benchmarks/ranking_probe.py [--workers 2]     # about 25 min on 2 cores
+    .venv/bin/python benchmarks/ranking_probe.py [--workers 2]     # about 37 min on 2 cores
 """
 
 from __future__ import annotations
@@ -154,6 +156,8 @@ def screen_rule(quantile: float) -> Rule:
     return rule
 
 
+#: the spread, -delta and |delta| rules were added after the 3-neighbourhood data were in: chosen post hoc among
+#: many, so the ninth run of benchmarks/search_efficiency.py tests the spread rule on fresh searches (cued-spread)
 RULES: dict[str, Rule] = {
     "random (all open)": random_rule,
     "2 visible by delta + 4 invisible (default)": split_rule("delta"),
