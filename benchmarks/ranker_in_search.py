@@ -4,9 +4,10 @@ No simulation: every number comes from the event logs of finished searches (`--r
 benchmarks/runs/search_efficiency/full). Two questions:
 
 1. **Prediction.** For every candidate raced from the estimator's *visible* slots, its predicted gain
-   over the current (`expected_gain`, `p_improve`, `delta`, as ranked) against its measured gain on
-   the race's first stage (the mean paired difference to the current on the first seeds; every raced
-   candidate has it, so there is no survival bias). Spearman's rho with a 95% bootstrap interval.
+   over the current (`expected_gain`, `p_improve`, `delta`, `spread` = upper - lower, as logged)
+   against its measured gain on the race's first stage (the mean paired difference to the current on
+   the first seeds; every raced candidate has it, so there is no survival bias). Spearman's rho with a
+   95% bootstrap interval.
 2. **Where real improvements come from.** For every accepted improvement, the gain on the seeds that
    selected it against the gain on the fresh seeds of the next epoch (the `baseline`), by mutation
    operator and slot. Fresh gains are unbiased; a selected gain without a fresh one is the winner's curse.
@@ -31,7 +32,7 @@ from scipy.stats import spearmanr
 from optimizer.mutations import operator_of
 
 HERE = Path(__file__).parent
-PREDICTIONS = ("expected_gain", "p_improve", "delta")
+PREDICTIONS = ("expected_gain", "p_improve", "delta", "spread")  # spread: upper - lower (logged since the ninth run)
 
 
 Costs = dict[str, dict[str, dict[str, float]]]  # "slot" or "operator" -> its name -> raced, runs, replayed
@@ -66,7 +67,8 @@ def read_search(path: Path) -> tuple[list[dict], list[dict], Costs]:
                 slot, cand = chosen.pop(e["fsm"])
                 if slot == "visible" and current is not None:
                     gain = float(np.mean(np.subtract(e["scores"], current[: e["runs"]])))
-                    raced.append({**{k: cand.get(k) for k in PREDICTIONS}, "gain": gain})
+                    spread = cand["upper"] - cand["lower"] if "upper" in cand else None
+                    raced.append({**{k: cand.get(k) for k in PREDICTIONS}, "spread": spread, "gain": gain})
         elif kind == "neighbourhood":
             chosen = {e["candidates"][i]["fsm"]: (slot, e["candidates"][i]) for i, slot in
                       zip(e["chosen"], e["slots"], strict=True)}
@@ -134,12 +136,15 @@ def main() -> None:
             rows = [r for r in raced if r["expected_gain"] is not None]
             if len(rows) < 20:
                 continue
-            gain = np.array([r["gain"] for r in rows])
             cells = []
             for key in PREDICTIONS:
+                keyed = [r for r in rows if r[key] is not None]
+                if len(keyed) < 20:
+                    continue
                 # a generator per row: a row's interval does not move when other arms' rows come or go
                 row_rng = np.random.default_rng(zlib.crc32(f"{scenario.name}/{arm.name}/{key}".encode()))
-                rho, lo, hi = spearman_ci(np.array([r[key] for r in rows], dtype=float), gain, row_rng)
+                rho, lo, hi = spearman_ci(np.array([r[key] for r in keyed], dtype=float),
+                                          np.array([r["gain"] for r in keyed]), row_rng)
                 cells.append(f"{key} {rho:+.2f} [{lo:+.2f}, {hi:+.2f}]")
             lines.append(f"{scenario.name:20s} {arm.name:11s} n={len(rows):4d} ({len(logs)} searches): "
                          + "; ".join(cells))
