@@ -43,7 +43,7 @@ from scipy.stats import spearmanr
 
 from optimizer.evidence import FLAT, INVISIBLE, VISIBLE, judge, predict_visible
 from optimizer.mutations import MutationContext, neighbourhood, observation_counts, operator_of, transition_activity
-from optimizer.search import slot_counts
+from optimizer.search import ranked_in_turns, slot_counts
 from sim.engine import transition_draws
 from sim.fsm import parse_fsm
 from sim.replay import replay_variant
@@ -116,7 +116,8 @@ def _random(pool: list[int], rng: np.random.Generator, n: int) -> list[int]:
 
 
 def split_rule(key: str | None, invisible_slots: int = INVISIBLE_SLOTS, top_half: bool = False) -> Rule:
-    """The search's rule: visible candidates by `key` (None: at random; `top_half`: only those predicted above
+    """The search's rule: visible candidates by `key` (a field, or the search's `--rank-by` keys joined by '+';
+    None: at random; `top_half`: only those predicted above
     the neighbourhood's median delta), up to `invisible_slots` invisible ones at random; a short pool leaves its
     slots to the other."""
     def rule(cands: list[dict], rng: np.random.Generator) -> list[int]:
@@ -125,7 +126,10 @@ def split_rule(key: str | None, invisible_slots: int = INVISIBLE_SLOTS, top_half
         if top_half and seen:
             median = np.median([cands[i]["delta"] for i in seen])
             seen = [i for i in seen if cands[i]["delta"] > median] or seen
-        seen = sorted(seen, key=lambda i: -cands[i][key]) if key else _random(seen, rng, len(seen))
+        if key and "+" in key:  # the search's --rank-by with several keys: the ranked slots take turns
+            seen = ranked_in_turns(seen, cands, key.split("+"))
+        else:
+            seen = sorted(seen, key=lambda i: -cands[i][key]) if key else _random(seen, rng, len(seen))
         n_seen, n_blind = slot_counts(len(seen), len(blind), K, invisible_slots)
         return seen[:n_seen] + _random(blind, rng, n_blind)
     return rule
@@ -156,8 +160,9 @@ def screen_rule(quantile: float) -> Rule:
     return rule
 
 
-#: the spread, -delta and |delta| rules were added after the 3-neighbourhood data were in: chosen post hoc among
-#: many, so the ninth run of benchmarks/search_efficiency.py tests the spread rule on fresh searches (cued-spread)
+#: the spread, -delta, |delta| and turns rules were added after the 3-neighbourhood data were in: chosen post hoc
+#: among many, so the ninth run of benchmarks/search_efficiency.py tests them on fresh searches (cued-spread, and
+#: cued-turns after cued-spread lost the elite)
 RULES: dict[str, Rule] = {
     "random (all open)": random_rule,
     "2 visible by delta + 4 invisible (default)": split_rule("delta"),
@@ -167,6 +172,7 @@ RULES: dict[str, Rule] = {
     "2 visible by upper bound + 4 invisible": split_rule("upper"),
     "2 visible at random + 4 invisible": split_rule(None),
     "2 visible by spread + 4 invisible": split_rule("spread"),
+    "1 by p_improve, 1 by spread + 4 invisible": split_rule("p-improve+spread"),
     "2 visible by -delta + 4 invisible": split_rule("neg_delta"),
     "4 visible by delta + 2 invisible": split_rule("delta", 2),
     "4 visible by p_improve + 2 invisible": split_rule("p_improve", 2),

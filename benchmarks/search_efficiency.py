@@ -29,7 +29,7 @@ Arms (--scale full: 2500 steps, 20 robots, --runs 10):
                       cued-all (--mix cued-all: both add_state and add_cued_state)
     aggregation, shelter: from random starts, 3 seeds, budget 1000: default, random, irace
     cued-open and cued-pi (the eighth run: --rank-by p-improve, cued-open also --share-pool open); cued-spread
-    (the ninth run: --rank-by spread)
+    and cued-turns (the ninth run: --rank-by spread, and p-improve+spread)
     Every arm but the cued ones draws the mix `all`, the search's default before the seventh run
     (PREVIOUS_MIX), and every arm that names no --rank-by ranks by the point delta, the default
     before the eighth; `cued-pi` is the search's default since.
@@ -101,6 +101,7 @@ RANKER_OPTIONS: dict[str, dict[str, Any]] = {  # arm name -> SearchConfig option
     "cued-open": {"mix": "cued", "rank_by": "p-improve", "share_pool": "open"},
     "cued-pi": {"mix": "cued", "rank_by": "p-improve"},  # cued, its 2 ranked slots by probability of improvement
     "cued-spread": {"mix": "cued", "rank_by": "spread"},  # (the ninth run) ... by the width of delta's interval
+    "cued-turns": {"mix": "cued", "rank_by": "p-improve+spread"},  # ... the first by p_improve, the second by spread
 }
 RANKER_OPTIONS = {arm: {**PREVIOUS_MIX, **options} for arm, options in RANKER_OPTIONS.items()}
 # The loop of the first full run (up to commit bd1344d): visible candidates ranked by expected
@@ -141,7 +142,7 @@ FIFTH_RUN_ARMS = ("structural", "random-structural", "ranker-dawis", "visible1",
                   "param-twins", "random-param-twins",  # (the param-twins arms: the sixth run)
                   "cued", "random-cued", "cued-all",  # (the seventh run)
                   "cued-open", "cued-pi",  # (the eighth run)
-                  "cued-spread")  # (the ninth run)
+                  "cued-spread", "cued-turns")  # (the ninth run)
 SCALES = {
     "full": Scale(2500, 20, 10, 30, (
         Scenario("foraging-random", "foraging", 2000, 5, ("default", "random", "irace", "diverse", "random-diverse",
@@ -432,10 +433,12 @@ def targets(figure: dict[str, dict[str, tuple[list[int], np.ndarray]]],
         med = np.nanmedian(curves, axis=0)
         return next((p for p, m in zip(points, med, strict=True) if m >= level), None)
 
-    # (the search's default, the random orders it must not fall below, the `all` arm): the eighth run's two
-    # candidates, the cued mix (the default since the seventh run), the mix of the runs before it, and the
-    # second full run's loop
-    for default, randoms, all_ in (("cued-pi", ("random-cued", "random"), "all"),
+    # (the search's default, the random orders it must not fall below, the `all` arm): the ninth run's arm, the
+    # eighth run's two candidates, the cued mix (the default since the seventh run), the mix of the runs before
+    # it, and the second full run's loop
+    for default, randoms, all_ in (("cued-turns", ("random-cued", "random"), "all"),
+                                   ("cued-spread", ("random-cued", "random"), "all"),
+                                   ("cued-pi", ("random-cued", "random"), "all"),
                                    ("cued-open", ("random-cued", "random"), "all"),
                                    ("cued", ("random-cued", "random"), "all"), ("default", ("random",), "all"),
                                    ("default-v2", ("random-v2",), "all-v2")):

@@ -161,8 +161,9 @@ class SearchConfig:
                             f"{self.finalists} take their {self.final_reserve} runs")
         if self.progress not in PROGRESS:
             raise PfsmError(f"--progress must be one of {', '.join(PROGRESS)}, got {self.progress!r}")
-        if self.rank_by not in RANK_BY:
-            raise PfsmError(f"--rank-by must be one of {', '.join(RANK_BY)}, got {self.rank_by!r}")
+        if not all(key in RANK_BY for key in self.rank_by.split("+")):
+            raise PfsmError(f"--rank-by must be one of {', '.join(RANK_BY)}, or several joined by '+' (the ranked "
+                            f"slots take turns), got {self.rank_by!r}")
         if isinstance(self.mix, str) and self.mix not in MIXES:
             raise PfsmError(f"unknown operator mix {self.mix!r}; known: {', '.join(MIXES)}")
         if isinstance(self.mix, dict) and any(name not in OPERATORS for name in self.mix):
@@ -257,6 +258,21 @@ class SearchResult:
     # no survival bias); None when fewer than 3 candidates or a constant side
     ranker_spearman: float | None = None
     ranker_candidates: int = 0
+
+
+def ranked_in_turns(candidates: list[int], info: list[dict], keys: list[str]) -> list[int]:
+    """`candidates` (indices into `info`) in the order the ranked slots take them: each of `keys` (RANK_BY) in turn
+    takes its best not yet taken (ties: the point delta, then the index). One key: a plain ranking."""
+    orders = [sorted(candidates, key=lambda i, f=RANK_BY[k]: (-f(info[i]), -info[i]["delta"], i)) for k in keys]
+    out: list[int] = []
+    taken: set[int] = set()
+    while len(out) < len(candidates):
+        for order in orders:
+            best = next((i for i in order if i not in taken), None)
+            if best is not None:
+                out.append(best)
+                taken.add(best)
+    return out
 
 
 def fresh_seeds(n: int) -> list[int]:
@@ -688,9 +704,7 @@ class _Search:
                 order = sorted(open_, key=lambda i: (-info[i]["truth"], i))
             return info, [(i, c.estimator) for i in order[:k]]
         predict_visible(info, current, variants, traces, c.estimator, c.estimator_options)
-        key = RANK_BY[c.rank_by]
-        seen = sorted((i for i in open_ if info[i]["evidence"] == VISIBLE),
-                      key=lambda i: (-key(info[i]), -info[i]["delta"], i))
+        seen = ranked_in_turns([i for i in open_ if info[i]["evidence"] == VISIBLE], info, c.rank_by.split("+"))
         if c.share_pool == "open":  # the ranked slots first, the share at random over every other open candidate
             ranked = seen[:max(k - c.invisible_slots, 1)]
             rest = [i for i in open_ if i not in ranked]

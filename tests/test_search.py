@@ -630,3 +630,22 @@ def test_diversify_restarts_from_new_random_designs_every_nth_restart(tmp_path):
 def test_progress_rule_is_checked():
     with pytest.raises(PfsmError, match="--progress must be one of fresh, accepted"):
         SearchConfig(progress="lucky")
+
+
+def test_ranked_slots_take_turns_between_keys():
+    """`--rank-by p-improve+spread`: the first ranked slot is the best by p_improve, the second the widest interval
+    of those left, and so on; one key is a plain ranking, ties broken by the point delta."""
+    from optimizer.search import ranked_in_turns
+
+    info = [{"delta": 0.0, "p_improve": 0.9, "lower": -1.0, "upper": 1.0},  # best p_improve, spread 2
+            {"delta": 1.0, "p_improve": 0.8, "lower": -5.0, "upper": 5.0},  # 2nd p_improve, widest (10)
+            {"delta": 2.0, "p_improve": 0.1, "lower": -4.0, "upper": 4.0},  # spread 8
+            {"delta": 3.0, "p_improve": 0.1, "lower": -0.5, "upper": 0.5}]  # ties 2 on p_improve: more delta
+    assert ranked_in_turns([0, 1, 2, 3], info, ["p-improve"]) == [0, 1, 3, 2]
+    assert ranked_in_turns([0, 1, 2, 3], info, ["spread"]) == [1, 2, 0, 3]
+    assert ranked_in_turns([0, 1, 2, 3], info, ["p-improve", "spread"]) == [0, 1, 3, 2]
+    assert ranked_in_turns([0, 2, 3], info, ["p-improve", "spread"]) == [0, 2, 3]
+    assert ranked_in_turns([], info, ["p-improve", "spread"]) == []
+    SearchConfig(rank_by="p-improve+spread")
+    with pytest.raises(PfsmError, match="joined by '\\+'"):
+        SearchConfig(rank_by="p-improve+best")

@@ -78,7 +78,8 @@ def search_command(
     estimator: Annotated[str, typer.Option(help="Estimator name, or random / all / oracle.")] = _D["estimator"],
     rank_by: Annotated[str, typer.Option("--rank-by", help="Visible candidates by predicted gain over the current: "
                                          "estimate (point delta), ei (expected gain), p-improve, lcb (lower bound), "
-                                         "spread (width of its interval: the changes most likely to differ).")]
+                                         "spread (width of its interval: the changes most likely to differ); "
+                                         "several joined by + take the ranked slots in turns.")]
     = _D["rank_by"],
     invisible_slots: Annotated[int, typer.Option("--invisible-slots", help="Top-k slots kept for candidates the "
                                                  "estimator cannot see (behaviour changes, new states).")]
