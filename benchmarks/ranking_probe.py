@@ -43,7 +43,7 @@ from scipy.stats import spearmanr
 
 from optimizer.evidence import FLAT, INVISIBLE, VISIBLE, judge, predict_visible
 from optimizer.mutations import MutationContext, neighbourhood, observation_counts, operator_of, transition_activity
-from optimizer.search import ranked_in_turns, slot_counts
+from optimizer.search import RANK_BY, ranked_in_turns, slot_counts
 from sim.engine import transition_draws
 from sim.fsm import parse_fsm
 from sim.replay import replay_variant
@@ -109,6 +109,10 @@ def neighbourhoods_of(base: dict, index: int, draws: int, workers: int) -> list[
 
 
 Rule = Callable[[list[dict], np.random.Generator], list[int]]
+#: the search's ranking keys (`--rank-by`), and three only the probe ranks by
+RANK_KEYS: dict[str, Callable[[dict], float]] = {**RANK_BY, "upper": lambda c: c["upper"],
+                                                "-estimate": lambda c: -c["delta"],
+                                                "|estimate|": lambda c: abs(c["delta"])}
 
 
 def _random(pool: list[int], rng: np.random.Generator, n: int) -> list[int]:
@@ -116,30 +120,26 @@ def _random(pool: list[int], rng: np.random.Generator, n: int) -> list[int]:
 
 
 def split_rule(key: str | None, invisible_slots: int = INVISIBLE_SLOTS, top_half: bool = False) -> Rule:
-    """The search's rule: visible candidates by `key` (a field, or the search's `--rank-by` keys joined by '+';
-    None: at random; `top_half`: only those predicted above
-    the neighbourhood's median delta), up to `invisible_slots` invisible ones at random; a short pool leaves its
-    slots to the other."""
+    """The search's rule: visible candidates ranked as the search ranks them by `key` (RANK_KEYS, several joined
+    by '+' take the slots in turns; None: at random; `top_half`: only those predicted above the neighbourhood's
+    median delta), up to `invisible_slots` invisible ones at random; a short pool leaves its slots to the other."""
     def rule(cands: list[dict], rng: np.random.Generator) -> list[int]:
         seen = [i for i, c in enumerate(cands) if c["evidence"] == VISIBLE]
         blind = [i for i, c in enumerate(cands) if c["evidence"] in (INVISIBLE, FLAT)]
         if top_half and seen:
             median = np.median([cands[i]["delta"] for i in seen])
             seen = [i for i in seen if cands[i]["delta"] > median] or seen
-        if key and "+" in key:  # the search's --rank-by with several keys: the ranked slots take turns
-            seen = ranked_in_turns(seen, cands, key.split("+"))
-        else:
-            seen = sorted(seen, key=lambda i: -cands[i][key]) if key else _random(seen, rng, len(seen))
+        seen = ranked_in_turns(seen, cands, key.split("+"), RANK_KEYS) if key else _random(seen, rng, len(seen))
         n_seen, n_blind = slot_counts(len(seen), len(blind), K, invisible_slots)
         return seen[:n_seen] + _random(blind, rng, n_blind)
     return rule
 
 
 def ranked_then_random_rule(key: str, ranked: int = K - INVISIBLE_SLOTS) -> Rule:
-    """Up to `ranked` visible candidates by `key`, the rest at random over every other open candidate."""
+    """Up to `ranked` visible candidates by `key` (RANK_KEYS), the rest at random over every other open candidate."""
     def rule(cands: list[dict], rng: np.random.Generator) -> list[int]:
-        seen = sorted((i for i, c in enumerate(cands) if c["evidence"] == VISIBLE), key=lambda i: -cands[i][key])
-        top = seen[:ranked]
+        seen = [i for i, c in enumerate(cands) if c["evidence"] == VISIBLE]
+        top = ranked_in_turns(seen, cands, [key], RANK_KEYS)[:ranked]
         rest = [i for i, c in enumerate(cands) if c["evidence"] in (VISIBLE, INVISIBLE, FLAT) and i not in top]
         return top + _random(rest, rng, K - len(top))
     return rule
@@ -165,32 +165,32 @@ def screen_rule(quantile: float) -> Rule:
 #: cued-turns after cued-spread lost the elite)
 RULES: dict[str, Rule] = {
     "random (all open)": random_rule,
-    "2 visible by delta + 4 invisible (default)": split_rule("delta"),
-    "2 visible by lower bound + 4 invisible": split_rule("lower"),
-    "2 visible by p_improve + 4 invisible": split_rule("p_improve"),
-    "2 visible by expected gain + 4 invisible": split_rule("expected_gain"),
+    "2 visible by delta + 4 invisible (default)": split_rule("estimate"),
+    "2 visible by lower bound + 4 invisible": split_rule("lcb"),
+    "2 visible by p_improve + 4 invisible": split_rule("p-improve"),
+    "2 visible by expected gain + 4 invisible": split_rule("ei"),
     "2 visible by upper bound + 4 invisible": split_rule("upper"),
     "2 visible at random + 4 invisible": split_rule(None),
     "2 visible by spread + 4 invisible": split_rule("spread"),
     "1 by p_improve, 1 by spread + 4 invisible": split_rule("p-improve+spread"),
-    "2 visible by -delta + 4 invisible": split_rule("neg_delta"),
-    "4 visible by delta + 2 invisible": split_rule("delta", 2),
-    "4 visible by p_improve + 2 invisible": split_rule("p_improve", 2),
+    "2 visible by -delta + 4 invisible": split_rule("-estimate"),
+    "4 visible by delta + 2 invisible": split_rule("estimate", 2),
+    "4 visible by p_improve + 2 invisible": split_rule("p-improve", 2),
     "4 visible at random + 2 invisible": split_rule(None, 2),
     "4 visible at random from the top half + 2 invisible": split_rule(None, 2, top_half=True),
-    "6 visible by delta (plain top-k)": split_rule("delta", 0),
-    "6 visible by p_improve": split_rule("p_improve", 0),
-    "6 visible by expected gain": split_rule("expected_gain", 0),
+    "6 visible by delta (plain top-k)": split_rule("estimate", 0),
+    "6 visible by p_improve": split_rule("p-improve", 0),
+    "6 visible by expected gain": split_rule("ei", 0),
     "6 visible by upper bound": split_rule("upper", 0),
     "6 visible at random": split_rule(None, 0),
     "6 visible by spread": split_rule("spread", 0),
-    "6 visible by -delta": split_rule("neg_delta", 0),
-    "6 visible by |delta|": split_rule("abs_delta", 0),
+    "6 visible by -delta": split_rule("-estimate", 0),
+    "6 visible by |delta|": split_rule("|estimate|", 0),
     "6 visible at random from the top half": split_rule(None, 0, top_half=True),
-    "2 visible by delta + 4 at random over the rest": ranked_then_random_rule("delta"),
-    "2 visible by p_improve + 4 at random over the rest": ranked_then_random_rule("p_improve"),
-    "2 visible by expected gain + 4 at random over the rest": ranked_then_random_rule("expected_gain"),
-    "1 visible by delta + 5 at random over the rest": ranked_then_random_rule("delta", 1),
+    "2 visible by delta + 4 at random over the rest": ranked_then_random_rule("estimate"),
+    "2 visible by p_improve + 4 at random over the rest": ranked_then_random_rule("p-improve"),
+    "2 visible by expected gain + 4 at random over the rest": ranked_then_random_rule("ei"),
+    "1 visible by delta + 5 at random over the rest": ranked_then_random_rule("estimate", 1),
     "random, bottom quarter of visible screened out": screen_rule(0.25),
     "random, bottom half of visible screened out": screen_rule(0.5),
 }
@@ -262,8 +262,6 @@ def report(all_bases: list[dict], keys: list[list[str]], cands: dict, done: dict
         base = np.array([done[b["mission"], b["fsm"], s] for s in fresh])
         hoods = [cands[k] for k in keys[i]]
         for c in (c for cs in hoods for c in cs):
-            if c["evidence"] == VISIBLE:
-                c.update(spread=c["upper"] - c["lower"], neg_delta=-c["delta"], abs_delta=abs(c["delta"]))
             if c["evidence"] in (VISIBLE, INVISIBLE, FLAT):
                 c["gain"] = np.array([done[b["mission"], c["fsm"], s] for s in fresh]) - base
         by_scenario.setdefault(b["scenario"], []).append({"base": b, "hoods": hoods, "mean": float(base.mean())})

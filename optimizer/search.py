@@ -260,10 +260,11 @@ class SearchResult:
     ranker_candidates: int = 0
 
 
-def ranked_in_turns(candidates: list[int], info: list[dict], keys: list[str]) -> list[int]:
-    """`candidates` (indices into `info`) in the order the ranked slots take them: each of `keys` (RANK_BY) in turn
-    takes its best not yet taken (ties: the point delta, then the index). One key: a plain ranking."""
-    orders = [sorted(candidates, key=lambda i, f=RANK_BY[k]: (-f(info[i]), -info[i]["delta"], i)) for k in keys]
+def ranked_in_turns(candidates: list[int], info: list[dict], keys: list[str],
+                    table: dict[str, Callable[[dict], float]] = RANK_BY) -> list[int]:
+    """`candidates` (indices into `info`) in the order the ranked slots take them: each of `keys` (in `table`) in
+    turn takes its best not yet taken (ties: the point delta, then the index). One key: a plain ranking."""
+    orders = [sorted(candidates, key=lambda i, f=table[k]: (-f(info[i]), -info[i]["delta"], i)) for k in keys]
     out: list[int] = []
     taken: set[int] = set()
     while len(out) < len(candidates):

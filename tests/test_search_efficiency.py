@@ -89,19 +89,21 @@ def test_paired_worse_aligns_seeds_and_calls_worse_only_when_every_pair_says_so(
 def test_ranking_probe_rules_and_pick_value_on_a_hand_made_neighbourhood():
     from benchmarks.ranking_probe import pick_value, random_rule, ranked_then_random_rule, split_rule
 
-    # 3 visible (deltas 3, 1, 2; p_improve reversed), 2 invisible, 1 twin (never picked)
+    # 3 visible (deltas 3, 1, 2; p_improve 0.1, 0.9, 0.9: a tie the search breaks by delta), 2 invisible, 1 twin
     cands = [{"evidence": "visible", "delta": 3.0, "p_improve": 0.1}, {"evidence": "visible", "delta": 1.0,
                                                                           "p_improve": 0.9},
-             {"evidence": "visible", "delta": 2.0, "p_improve": 0.5}, {"evidence": "invisible"},
+             {"evidence": "visible", "delta": 2.0, "p_improve": 0.9}, {"evidence": "invisible"},
              {"evidence": "flat"}, {"evidence": "twin"}]
     rng = np.random.default_rng(0)
-    assert split_rule("delta", 4)(cands, rng)[:2] == [0, 2]  # 2 ranked slots (6 - 4), then the invisible pool
-    assert sorted(split_rule("delta", 4)(cands, rng)) == [0, 1, 2, 3, 4]  # a short invisible pool leaves its slots
-    picks = split_rule("p_improve", 0)(cands, rng)  # every slot ranked; the visible pool runs out at 3
-    assert picks[:3] == [1, 2, 0] and sorted(picks[3:]) == [3, 4]
-    assert sorted(split_rule("delta", 2, top_half=True)(cands, rng)) == [0, 3, 4]  # median 2: only delta 3
-    picks = ranked_then_random_rule("p_improve")(cands, rng)
-    assert picks[:2] == [1, 2] and sorted(picks) == [0, 1, 2, 3, 4]
+    assert split_rule("estimate", 4)(cands, rng)[:2] == [0, 2]  # 2 ranked slots (6 - 4), then the invisible pool
+    assert sorted(split_rule("estimate", 4)(cands, rng)) == [0, 1, 2, 3, 4]  # a short invisible pool leaves slots
+    picks = split_rule("p-improve", 0)(cands, rng)  # every slot ranked; the visible pool runs out at 3
+    assert picks[:3] == [2, 1, 0] and sorted(picks[3:]) == [3, 4]
+    assert split_rule("p-improve+-estimate", 0)(cands, rng)[:3] == [2, 1, 0]  # turns: p-improve, then lowest delta
+    assert split_rule("|estimate|", 0)(cands, rng)[:3] == [0, 2, 1]
+    assert sorted(split_rule("estimate", 2, top_half=True)(cands, rng)) == [0, 3, 4]  # median 2: only delta 3
+    picks = ranked_then_random_rule("p-improve")(cands, rng)
+    assert picks[:2] == [2, 1] and sorted(picks) == [0, 1, 2, 3, 4]
     assert sorted(random_rule(cands, rng)) == [0, 1, 2, 3, 4]
     # the pick best on the first half counts with its second-half gain, only if it improved on the first
     gains_a, gains_b = np.array([1.0, 3.0, -1.0]), np.array([5.0, -2.0, 9.0])
