@@ -87,6 +87,7 @@ THESIS_NSE = {"params-mild": {"dwis": 1.28, "dawis": 1.33, "naive": 7.6},
               "removal": {"dawis": 1.42, "dwis": 5.96, "ire": 8.86, "model": 20.1, "naive": 19.9}}
 Z = 1.96  # interval widening: z x the measured mean's standard error
 LEVEL = 0.95  # the coverage the calibrated intervals aim at (the issue: 90-97%)
+DISAGREEMENT = "model"  # the estimator whose distance scales the calibrated intervals: the other family
 
 
 @dataclass(frozen=True)
@@ -381,12 +382,15 @@ def coverage(rows: list[dict], estimator: str, widened: bool) -> float:
                              _col(rows, f"{estimator}_high"), _col(rows, "measured_se") if widened else None, Z)
 
 
-def calibrated(rows: list[dict], estimator: str) -> tuple[float, float, float]:
-    """(leave-one-base-out coverage, median half-width, factor on all bases) of conformally stretched intervals."""
+def calibrated(rows: list[dict], estimator: str, reference: str | None = None) -> tuple[float, float, float]:
+    """(leave-one-base-out coverage, median half-width, factor on all bases) of conformally stretched intervals;
+    with `reference`, each side is first widened by the distance to that estimator's prediction."""
     args = (_col(rows, "measured_mean"), _col(rows, f"{estimator}_pred"), _col(rows, f"{estimator}_low"),
             _col(rows, f"{estimator}_high"))
-    cov, width = leave_one_group_out_coverage(*args, [r["base"] for r in rows], _col(rows, "measured_se"), LEVEL, Z)
-    return cov, width, conformal_stretch(needed_stretch(*args, _col(rows, "measured_se"), Z), LEVEL)
+    spread = None if reference is None else np.abs(args[1] - _col(rows, f"{reference}_pred"))
+    se = _col(rows, "measured_se")
+    cov, width = leave_one_group_out_coverage(*args, [r["base"] for r in rows], se, LEVEL, Z, spread)
+    return cov, width, conformal_stretch(needed_stretch(*args, se, Z, spread), LEVEL)
 
 
 def p_k_table(rows: list[dict], ks: Sequence[int] = (1, 2, 3, 4)) -> dict[str, list[tuple[float, float, int]]]:
@@ -713,9 +717,17 @@ def write_report(out: Path, plan: dict, rows: list[dict], experiment: str, missi
               f"widened. The measured mean is itself an estimate (standard error se = std / sqrt({scale.runs})), "
               f"so the widened check extends each interval by {Z} se on both sides: a target is covered when the "
               f"interval reaches the measured mean's own 95% interval. The issue's goal is 90-97%.", ""]
-    lines += _md_table(["kind", *ESTIMATORS],
-                       [[k] + [f"{fmt(100 * coverage(sel, e, False), 0)} / {fmt(100 * coverage(sel, e, True), 0)}"
-                               for e in ESTIMATORS] for k in kinds for sel in [[r for r in rows if r["kind"] == k]]])
+    def by_kind(cell: Callable[[list[dict], str], str]) -> list[str]:  # a table: a row per kind, a column per estimator
+        return _md_table(["kind", *ESTIMATORS], [[k] + [cell(sel, e) for e in ESTIMATORS] for k in kinds
+                                                 for sel in [[r for r in rows if r["kind"] == k]]])
+
+    def calibrated_cell(reference: str | None) -> Callable[[list[dict], str], str]:
+        def cell(sel: list[dict], e: str) -> str:
+            cov, width, factor = calibrated(sel, e, reference)
+            return f"{fmt(100 * cov, 0)} / {fmt(width, 2)} / x{fmt(factor, 1)}"
+        return cell
+
+    lines += by_kind(lambda sel, e: f"{fmt(100 * coverage(sel, e, False), 0)} / {fmt(100 * coverage(sel, e, True), 0)}")
     lines += ["", "## Calibrated intervals", "",
               f"The bootstrap intervals above resample the base's runs, so they hold the sampling noise of the "
               f"prediction but not its bias: the error of a target the traces say little about. Split-conformal "
@@ -727,15 +739,18 @@ def write_report(out: Path, plan: dict, rows: list[dict], experiment: str, missi
               f"widened check). Cells: coverage / median half-width of the stretched interval (score units) / "
               f"factor learned on all bases. inf: some targets' intervals have no width on the side they miss, "
               f"or too few targets for the level.", ""]
-    lines += _md_table(["kind", *ESTIMATORS],
-                       [[k] + [f"{fmt(100 * c[0], 0)} / {fmt(c[1], 2)} / x{fmt(c[2], 1)}"
-                               for e in ESTIMATORS for c in [calibrated(sel, e)]]
-                        for k in kinds for sel in [[r for r in rows if r["kind"] == k]]])
+    lines += by_kind(calibrated_cell(None))
+    lines += ["", f"Scaled by disagreement: the same calibration, with each interval's sides first widened by "
+              f"the distance between the estimator's prediction and `{DISAGREEMENT}`'s, which models the "
+              f"environment instead of reweighting runs (normalised conformal scores; `spread` of "
+              f"`estimators.needed_stretch`). A target the two families disagree on is one the traces say little "
+              f"about, so it gets a wide interval and the others narrow ones. (`{DISAGREEMENT}`'s own column is "
+              f"the plain calibration.) Cells as above.", ""]
+    lines += by_kind(calibrated_cell(DISAGREEMENT))
     lines += ["", f"For scale: the median standard deviation of one run's score over the targets is "
               f"{fmt(_nanmedian(_col(rows, 'measured_std')), 2)}."]
     lines += ["", "## Effective sample size", "", "Median ESS over targets (- for estimators without weights).", ""]
-    lines += _md_table(["kind", *ESTIMATORS], [[k] + [fmt(_nanmedian(_col(sel, f"{e}_ess")), 1) for e in ESTIMATORS]
-                                               for k in kinds for sel in [[r for r in rows if r["kind"] == k]]])
+    lines += by_kind(lambda sel, e: fmt(_nanmedian(_col(sel, f"{e}_ess")), 1))
     if experiment == "local-search":
         table = p_k_table(rows)
         lines += ["", "## p_k(N)", "",

@@ -141,21 +141,25 @@ def _interval_arrays(*arrays: npt.ArrayLike) -> list[np.ndarray]:
 
 
 def needed_stretch(measured: npt.ArrayLike, predicted: npt.ArrayLike, low: npt.ArrayLike, high: npt.ArrayLike,
-                   measured_se: npt.ArrayLike | None = None, z: float = 1.96) -> npt.NDArray[np.float64]:
-    """Per target, the smallest factor c for which [P - c (P - low), P + c (high - P)] covers it.
+                   measured_se: npt.ArrayLike | None = None, z: float = 1.96,
+                   spread: npt.ArrayLike | None = None) -> npt.NDArray[np.float64]:
+    """Per target, the smallest factor c for which [P - c (P - low + s), P + c (high - P + s)] covers it.
 
     Covered as in `interval_coverage`: the stretched interval reaches the measured mean's own z-interval.
+    `spread` s (default 0) widens both sides before the stretch by a per-target measure of how little the
+    prediction is to be trusted, e.g. its distance to another estimator's (normalised conformal scores).
     0 when the target is covered already by the prediction itself, inf when the interval has no width
     on the side of the miss (e.g. an estimator certain of a wrong value).
     """
     J, P, lo, hi = _interval_arrays(measured, predicted, low, high)
     se = np.zeros_like(J) if measured_se is None else _interval_arrays(measured_se, J)[0]
+    s = np.zeros_like(J) if spread is None else _interval_arrays(spread, J)[0]
     above = J >= P
     excess = np.where(above, J - z * se - P, P - (J + z * se))
-    side = np.where(above, hi - P, P - lo)
+    side = np.where(above, hi - P, P - lo) + s
     with np.errstate(divide="ignore", invalid="ignore"):
         need = np.where(excess <= 0, 0.0, np.where(side > 0, excess / side, np.inf))
-    return np.where(np.isnan(J) | np.isnan(P) | np.isnan(lo) | np.isnan(hi), np.nan, need)
+    return np.where(np.isnan(J) | np.isnan(P) | np.isnan(lo) | np.isnan(hi) | np.isnan(s), np.nan, need)
 
 
 def conformal_stretch(needed: npt.ArrayLike, level: float = 0.95) -> float:
@@ -171,15 +175,17 @@ def conformal_stretch(needed: npt.ArrayLike, level: float = 0.95) -> float:
 
 def leave_one_group_out_coverage(measured: npt.ArrayLike, predicted: npt.ArrayLike, low: npt.ArrayLike,
                                  high: npt.ArrayLike, groups: npt.ArrayLike, measured_se: npt.ArrayLike | None = None,
-                                 level: float = 0.95, z: float = 1.96) -> tuple[float, float]:
+                                 level: float = 0.95, z: float = 1.96,
+                                 spread: npt.ArrayLike | None = None) -> tuple[float, float]:
     """Coverage of conformally stretched intervals, each group's factor calibrated on the other groups only.
 
     Groups are bases: a factor learned on some bases is checked on a base it has not seen, as a user
-    would apply it to a new FSM. Returns (share of targets covered, median stretched half-width);
-    (nan, nan) with fewer than two groups.
+    would apply it to a new FSM. `spread` as in `needed_stretch`. Returns (share of targets covered, median
+    stretched half-width); (nan, nan) with fewer than two groups.
     """
-    need = needed_stretch(measured, predicted, low, high, measured_se, z)
-    _, _, lo, hi = _interval_arrays(measured, predicted, low, high)
+    need = needed_stretch(measured, predicted, low, high, measured_se, z, spread)
+    J, _, lo, hi = _interval_arrays(measured, predicted, low, high)
+    s = np.zeros_like(J) if spread is None else _interval_arrays(spread, J)[0]
     g = np.asarray(groups).ravel()
     if np.unique(g).size < 2:
         return math.nan, math.nan
@@ -188,7 +194,7 @@ def leave_one_group_out_coverage(measured: npt.ArrayLike, predicted: npt.ArrayLi
         c = conformal_stretch(need[g != group], level)
         held = (g == group) & ~np.isnan(need)
         covered += list(need[held] <= c)
+        base = (hi[held] - lo[held]) / 2 + s[held]
         with np.errstate(invalid="ignore"):
-            half = c * (hi[held] - lo[held]) / 2
-        widths += list(np.where(hi[held] > lo[held], half, 0.0))
+            widths += list(np.where(base > 0, c * base, 0.0))
     return float(np.mean(covered)), float(np.median(widths))

@@ -84,6 +84,8 @@ def test_conformal_stretch_by_hand():
     assert need.tolist() == [0.25, 2.0, 3.0, math.inf, 0.0]
     # the measured mean's own noise: 1.96 * 0.5 of the 4.0 excess above is forgiven
     assert needed_stretch([14.0], [10.0], [9.0], [12.0], [0.5])[0] == pytest.approx((4 - 0.98) / 2)
+    # a spread gives a zero-width side a width: 3 above a [10, 10] interval with spread 2 needs 1.5
+    assert needed_stretch([13.0], [10.0], [10.0], [10.0], spread=[2.0])[0] == pytest.approx(1.5)
     # n = 4, level 0.5: the ceil(5 * 0.5) = 3rd smallest; too few targets for 0.95: inf
     assert conformal_stretch([3.0, 0.0, 2.0, 1.0], 0.5) == 2.0
     assert conformal_stretch([3.0, 0.0, 2.0, 1.0], 0.95) == math.inf
@@ -99,6 +101,13 @@ def test_leave_one_group_out_coverage_by_hand():
     coverage, width = leave_one_group_out_coverage(measured, predicted, low, high, groups, level=0.5)
     assert coverage == pytest.approx(0.5) and width == pytest.approx(0.75)
     assert math.isnan(leave_one_group_out_coverage(measured, predicted, low, high, ["a"] * 6)[0])
+    # a spread of 1 on every target of b widens its sides from 1 to 2 before the stretch: b needs 0, 0.25, 2;
+    # a (spread 0) checked with b's factor (0.25) covers 0 only, half-width 0.25; b with a's factor (1) covers
+    # 0 and 0.25, half-width 1 x (1 + 1) = 2. 3 of 6; median of 0.25 x3 and 2 x3: 1.125
+    spread = [0.0] * 3 + [1.0] * 3
+    assert needed_stretch(measured, predicted, low, high, spread=spread)[3:].tolist() == [0.0, 0.25, 2.0]
+    coverage, width = leave_one_group_out_coverage(measured, predicted, low, high, groups, level=0.5, spread=spread)
+    assert coverage == pytest.approx(0.5) and width == pytest.approx(1.125)
 
 
 def _rows() -> list[dict]:
@@ -216,7 +225,7 @@ def test_prediction_end_to_end(tiny):
         if name.endswith(".png"):
             assert (out / name).read_bytes()[:4] == b"\x89PNG"
     for heading in ("Ranking within a base: Spearman", "NSE medians", "Interval coverage", "Calibrated intervals",
-                    "with the thesis"):
+                    "Scaled by disagreement", "with the thesis"):
         assert heading in text
     assert "thesis_experiments.py --scale tiny" in text and "3 runs x 400 steps x 6 robots" in text
     assert "| params-mild |" in text and "| removal |" in text
