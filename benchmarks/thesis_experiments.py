@@ -65,6 +65,7 @@ from estimators import (  # noqa: E402
     p_k_random,
 )
 from optimizer.experiments import PredictionResult, make_targets, prediction_experiment  # noqa: E402
+from optimizer.mutations import operator_of  # noqa: E402
 from optimizer.search import RunStore  # noqa: E402
 from sim import SimJob, derive_seeds, run_job  # noqa: E402
 from sim.errors import PfsmError  # noqa: E402
@@ -88,6 +89,19 @@ THESIS_NSE = {"params-mild": {"dwis": 1.28, "dawis": 1.33, "naive": 7.6},
 Z = 1.96  # interval widening: z x the measured mean's standard error
 LEVEL = 0.95  # the coverage the calibrated intervals aim at (the issue: 90-97%)
 DISAGREEMENT = "model"  # the estimator whose distance scales the calibrated intervals: the other family
+#: the local-search experiment calibrates its intervals per family of the operator that made a neighbour (known
+#: before simulating, as the prediction experiment's kinds are); every other operator changes a transition
+OPERATOR_FAMILY = {"vary_params": "params", "remove_state": "removal", "add_state": "behaviour",
+                   "add_cued_state": "behaviour", "change_behaviour": "behaviour",
+                   "change_behaviour_param": "behaviour", "change_initial_state": "initial state"}
+FAMILIES = ("params", "transition", "removal", "behaviour", "initial state")
+
+
+def calibration_group(row: dict) -> str:
+    """The kind of a prediction target; the operator family of a local-search neighbour."""
+    if row["kind"] != "neighbourhood":
+        return row["kind"]
+    return OPERATOR_FAMILY.get(operator_of(row["label"]), "transition")
 
 
 @dataclass(frozen=True)
@@ -717,9 +731,13 @@ def write_report(out: Path, plan: dict, rows: list[dict], experiment: str, missi
               f"widened. The measured mean is itself an estimate (standard error se = std / sqrt({scale.runs})), "
               f"so the widened check extends each interval by {Z} se on both sides: a target is covered when the "
               f"interval reaches the measured mean's own 95% interval. The issue's goal is 90-97%.", ""]
-    def by_kind(cell: Callable[[list[dict], str], str]) -> list[str]:  # a table: a row per kind, a column per estimator
-        return _md_table(["kind", *ESTIMATORS], [[k] + [cell(sel, e) for e in ESTIMATORS] for k in kinds
-                                                 for sel in [[r for r in rows if r["kind"] == k]]])
+    def by_kind(cell: Callable[[list[dict], str], str], by_family: bool = False) -> list[str]:
+        """A table: a row per kind (`by_family`: per `calibration_group`), a column per estimator."""
+        group = calibration_group if by_family else (lambda r: r["kind"])
+        present = {group(r) for r in rows}
+        names = [g for g in (FAMILIES if by_family and experiment == "local-search" else kinds) if g in present]
+        return _md_table(["kind", *ESTIMATORS], [[g] + [cell(sel, e) for e in ESTIMATORS] for g in names
+                                                 for sel in [[r for r in rows if group(r) == g]]])
 
     def calibrated_cell(reference: str | None) -> Callable[[list[dict], str], str]:
         def cell(sel: list[dict], e: str) -> str:
@@ -738,15 +756,18 @@ def write_report(out: Path, plan: dict, rows: list[dict], experiment: str, missi
               f"(`estimators.leave_one_group_out_coverage`; the measured mean's own noise allowed for as in the "
               f"widened check). Cells: coverage / median half-width of the stretched interval (score units) / "
               f"factor learned on all bases. inf: some targets' intervals have no width on the side they miss, "
-              f"or too few targets for the level.", ""]
-    lines += by_kind(calibrated_cell(None))
+              f"or too few targets for the level."
+              + (" The neighbourhood mixes every operator: its kinds here are the operator's family "
+                 "(`OPERATOR_FAMILY`; the family is known before simulating, like the prediction experiment's "
+                 "kinds)." if experiment == "local-search" else ""), ""]
+    lines += by_kind(calibrated_cell(None), by_family=True)
     lines += ["", f"Scaled by disagreement: the same calibration, with each interval's sides first widened by "
               f"the distance between the estimator's prediction and `{DISAGREEMENT}`'s, which models the "
               f"environment instead of reweighting runs (normalised conformal scores; `spread` of "
               f"`estimators.needed_stretch`). A target the two families disagree on is one the traces say little "
               f"about, so it gets a wide interval and the others narrow ones. (`{DISAGREEMENT}`'s own column is "
               f"the plain calibration.) Cells as above.", ""]
-    lines += by_kind(calibrated_cell(DISAGREEMENT))
+    lines += by_kind(calibrated_cell(DISAGREEMENT), by_family=True)
     lines += ["", f"For scale: the median standard deviation of one run's score over the targets is "
               f"{fmt(_nanmedian(_col(rows, 'measured_std')), 2)}."]
     lines += ["", "## Effective sample size", "", "Median ESS over targets (- for estimators without weights).", ""]

@@ -306,6 +306,15 @@ def test_another_configuration_needs_another_run_directory(tiny):
         te.main([*_argv(tmp), "--bases", "2"], simulate=_refuse)  # the last --bases counts
 
 
+def test_calibration_groups_are_kinds_or_operator_families():
+    assert te.calibration_group({"kind": "removal", "label": "remove_state: remove state 1"}) == "removal"
+    neighbour = {"kind": "neighbourhood"}
+    assert te.calibration_group({**neighbour, "label": "change_behaviour_param: state 0: rwm 3"}) == "behaviour"
+    assert te.calibration_group({**neighbour, "label": "remove_state: remove state 2"}) == "removal"
+    assert te.calibration_group({**neighbour, "label": "change_condition: transition 0 of state 1"}) == "transition"
+    assert set(te.OPERATOR_FAMILY.values()) < set(te.FAMILIES)
+
+
 def test_local_search_end_to_end(tiny):
     tmp, _, _ = tiny
     sim = Counting()
@@ -322,6 +331,11 @@ def test_local_search_end_to_end(tiny):
     text = report.read_text()
     assert "(p_k.png)" in text and (report.parent / "p_k.png").exists()
     assert "| random |" in text and "| perfect |" in text
+    # the calibrated intervals are per operator family: one row per family present, in both tables
+    calibrated = text[text.index("## Calibrated intervals"):text.index("For scale")]
+    families = {te.calibration_group(r) for r in rows}
+    assert families <= set(te.FAMILIES) and "| neighbourhood |" not in calibrated
+    assert all(calibrated.count(f"| {f} |") == 2 for f in families)
     # the recording holds the report and its figures' data: p_k curves as the table computes them
     rrd = load_rrd(report.parent / "report.rrd")
     assert rrd.application_ids == ["pfsm-report"] and rrd.blueprints >= 1
