@@ -29,7 +29,8 @@ Arms (--scale full: 2500 steps, 20 robots, --runs 10):
                       cued-all (--mix cued-all: both add_state and add_cued_state)
     aggregation, shelter: from random starts, 3 seeds, budget 1000: default, random, irace
     cued-open and cued-pi (the eighth run: --rank-by p-improve, cued-open also --share-pool open); cued-spread
-    and cued-turns (the ninth run: --rank-by spread, and p-improve+spread)
+    and cued-turns (the ninth run: --rank-by spread, and p-improve+spread; the tenth ran cued-turns in every
+    scenario, and aggregation and shelter with `--seeds 10 --arms random-cued cued-pi cued-turns`)
     Every arm but the cued ones draws the mix `all`, the search's default before the seventh run
     (PREVIOUS_MIX), and every arm that names no --rank-by ranks by the point delta, the default
     before the eighth; `cued-pi` is the search's default since.
