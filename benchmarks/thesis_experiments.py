@@ -734,8 +734,8 @@ def write_report(out: Path, plan: dict, rows: list[dict], experiment: str, missi
     def by_kind(cell: Callable[[list[dict], str], str], by_family: bool = False) -> list[str]:
         """A table: a row per kind (`by_family`: per `calibration_group`), a column per estimator."""
         group = calibration_group if by_family else (lambda r: r["kind"])
-        present = {group(r) for r in rows}
-        names = [g for g in (FAMILIES if by_family and experiment == "local-search" else kinds) if g in present]
+        families = by_family and experiment == "local-search"  # (a prediction target's group is its kind)
+        names = [f for f in FAMILIES if any(group(r) == f for r in rows)] if families else kinds
         return _md_table(["kind", *ESTIMATORS], [[g] + [cell(sel, e) for e in ESTIMATORS] for g in names
                                                  for sel in [[r for r in rows if group(r) == g]]])
 

@@ -140,6 +140,11 @@ def _interval_arrays(*arrays: npt.ArrayLike) -> list[np.ndarray]:
     return out
 
 
+def _per_target(values: npt.ArrayLike | None, like: np.ndarray) -> np.ndarray:
+    """`values` as one float per target of `like` (checked), or zeros when None."""
+    return np.zeros_like(like) if values is None else _interval_arrays(values, like)[0]
+
+
 def needed_stretch(measured: npt.ArrayLike, predicted: npt.ArrayLike, low: npt.ArrayLike, high: npt.ArrayLike,
                    measured_se: npt.ArrayLike | None = None, z: float = 1.96,
                    spread: npt.ArrayLike | None = None) -> npt.NDArray[np.float64]:
@@ -152,8 +157,7 @@ def needed_stretch(measured: npt.ArrayLike, predicted: npt.ArrayLike, low: npt.A
     on the side of the miss (e.g. an estimator certain of a wrong value).
     """
     J, P, lo, hi = _interval_arrays(measured, predicted, low, high)
-    se = np.zeros_like(J) if measured_se is None else _interval_arrays(measured_se, J)[0]
-    s = np.zeros_like(J) if spread is None else _interval_arrays(spread, J)[0]
+    se, s = _per_target(measured_se, J), _per_target(spread, J)
     above = J >= P
     excess = np.where(above, J - z * se - P, P - (J + z * se))
     side = np.where(above, hi - P, P - lo) + s
@@ -185,7 +189,7 @@ def leave_one_group_out_coverage(measured: npt.ArrayLike, predicted: npt.ArrayLi
     """
     need = needed_stretch(measured, predicted, low, high, measured_se, z, spread)
     J, _, lo, hi = _interval_arrays(measured, predicted, low, high)
-    s = np.zeros_like(J) if spread is None else _interval_arrays(spread, J)[0]
+    s = _per_target(spread, J)
     g = np.asarray(groups).ravel()
     if np.unique(g).size < 2:
         return math.nan, math.nan
