@@ -8,7 +8,8 @@ Each iteration:
 2. ranks the *visible* candidates by the estimator's predicted improvement over the current
    (a paired bootstrap: `--rank-by`), and gives the *invisible* ones (behaviour changes, new
    states, the initial state: no importance weight sees them) an explicit share of the top-k,
-   ranked at random or by an estimator that does see them (`--invisible-ranker model`);
+   ranked at random, in turns over their operators (`--invisible-ranker per-operator`) or by an
+   estimator that does see them (`--invisible-ranker model`);
 3. races the top-k on the common seeds (`optimizer.racing`): 2, then 5, then ... `--runs` seeds,
    dropping a candidate as soon as a paired test says it is worse than the current;
 4. accepts the best survivor of the full `--runs` seeds if its mean beats the current's (or, a
@@ -53,6 +54,7 @@ from optimizer.mutations import (
     MutationContext,
     neighbourhood,
     observation_counts,
+    operator_of,
     random_design,
     transition_activity,
 )
@@ -70,6 +72,11 @@ RANKERS = ("random", "all", "oracle")  # besides every estimator name
 RANK_BY = {"estimate": lambda c: c["delta"], "ei": lambda c: c["expected_gain"], "p-improve": lambda c: c["p_improve"],
            "lcb": lambda c: c["lower"], "spread": lambda c: c["upper"] - c["lower"]}
 PROGRESS = ("fresh", "accepted")
+#: `--invisible-ranker` orders besides an estimator: a random order of the pool, or one that gives the slots to the
+#: operators in turn (a random order of the operators, a random candidate of each): drawn uniformly, the share
+#: went mostly to behaviour-parameter changes, the operator that spawns the most invisible candidates and buys
+#: the least per run, and seldom to new states, which buy the most (benchmarks/ranker_in_search.py, section 4)
+BLIND_ORDERS = ("random", "per-operator")
 SHARE_POOLS = ("invisible", "open")
 #: options added to SearchConfig after logs of this LOG_VERSION were written, with the value that reproduces how
 #: those searches ran: `--resume` of an older log continues the search it started, whatever the default is now
@@ -176,7 +183,7 @@ class SearchConfig:
             raise PfsmError(f"--share-pool must be one of {', '.join(SHARE_POOLS)}, got {self.share_pool!r}")
         if self.share_pool == "open" and self.invisible_ranker != "random":
             raise PfsmError("--share-pool open draws its slots at random: it takes no --invisible-ranker")
-        if self.invisible_ranker != "random":
+        if self.invisible_ranker not in BLIND_ORDERS:
             _check_estimator("--invisible-ranker", self.invisible_ranker, {})
         if self.estimator not in RANKERS:  # fail now, not after the initial FSM's simulations
             _check_estimator("--estimator", self.estimator, self.estimator_options)
@@ -273,6 +280,20 @@ def ranked_in_turns(candidates: list[int], info: list[dict], keys: list[str],
             if best is not None:
                 out.append(best)
                 taken.add(best)
+    return out
+
+
+def per_operator_order(candidates: list[int], operators: list[str], rng: np.random.Generator) -> list[int]:
+    """`candidates` in turns over their operators: a random order of the operators (first seen first shuffled),
+    each taking a random one of its candidates per turn, until every candidate is placed."""
+    groups: dict[str, list[int]] = {}
+    for i, op in zip(candidates, operators, strict=True):
+        groups.setdefault(op, []).append(i)
+    queues = [[g[j] for j in rng.permutation(len(g))] for g in groups.values()]
+    queues = [queues[j] for j in rng.permutation(len(queues))]
+    out: list[int] = []
+    for turn in range(max(map(len, queues), default=0)):
+        out.extend(q[turn] for q in queues if turn < len(q))
     return out
 
 
@@ -714,6 +735,8 @@ class _Search:
         blind = [i for i in open_ if info[i]["evidence"] in (INVISIBLE, FLAT)]
         if c.invisible_ranker == "random" or not blind:
             blind = [blind[j] for j in rng.permutation(len(blind))]
+        elif c.invisible_ranker == "per-operator":
+            blind = per_operator_order(blind, [operator_of(info[i]["label"]) for i in blind], rng)
         else:
             from estimators import estimate
 

@@ -13,6 +13,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 from optimizer.racing import paired_worse_p, race_stages
 from optimizer.search import (
@@ -649,3 +651,37 @@ def test_ranked_slots_take_turns_between_keys():
     SearchConfig(rank_by="p-improve+spread")
     with pytest.raises(PfsmError, match="joined by '\\+'"):
         SearchConfig(rank_by="p-improve+best")
+
+
+@given(st.lists(st.sampled_from("abcd"), max_size=12), st.integers(0, 2**32 - 1))
+def test_per_operator_order_gives_the_operators_turns(operators, seed):
+    """`--invisible-ranker per-operator`: a permutation of the pool in which every turn takes one candidate of each
+    operator that still has one, so any prefix holds each operator at most once more than any other still present."""
+    from optimizer.search import per_operator_order
+
+    pool = list(range(100, 100 + len(operators)))
+    order = per_operator_order(pool, operators, np.random.default_rng(seed))
+    assert sorted(order) == pool
+    op = dict(zip(pool, operators, strict=True))
+    left = {o: operators.count(o) for o in set(operators)}
+    for n in range(1, len(order) + 1):
+        taken = [op[i] for i in order[:n]]
+        counts = [taken.count(o) for o in left if taken.count(o) < left[o]]  # operators with candidates left
+        assert not counts or max(taken.count(o) for o in left) <= min(counts) + 1
+
+
+def test_per_operator_share_races_distinct_operators(tmp_path):
+    """In a search, the invisible slots of each race go to distinct operators whenever the pool has enough."""
+    config = SearchConfig(**{**SMALL, "budget": 120, "top_k": 4, "invisible_slots": 3, "neighbours": 12,
+                             "invisible_ranker": "per-operator"})
+    search(config, tmp_path)
+    checked = 0
+    for e in events(tmp_path):
+        if e["event"] != "neighbourhood":
+            continue
+        pool = {c["label"].split(":")[0] for c in e["candidates"] if c["evidence"] in ("invisible", "flat")}
+        ops = [e["candidates"][i]["label"].split(":")[0]
+               for i, slot in zip(e["chosen"], e["slots"], strict=True) if slot == "invisible"]
+        assert len(set(ops)) == min(len(ops), len(pool)), (ops, pool)
+        checked += len(ops) > 1
+    assert checked

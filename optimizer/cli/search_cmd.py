@@ -84,8 +84,9 @@ def search_command(
     invisible_slots: Annotated[int, typer.Option("--invisible-slots", help="Top-k slots kept for candidates the "
                                                  "estimator cannot see (behaviour changes, new states).")]
     = _D["invisible_slots"],
-    invisible_ranker: Annotated[str, typer.Option("--invisible-ranker", help="random, or an estimator that sees "
-                                                  "them (model).")] = _D["invisible_ranker"],
+    invisible_ranker: Annotated[str, typer.Option("--invisible-ranker", help="random; per-operator (the slots "
+                                                  "go to the operators in turn, a random candidate of each); or "
+                                                  "an estimator that sees them (model).")] = _D["invisible_ranker"],
     share_pool: Annotated[str, typer.Option("--share-pool", help="Where the --invisible-slots draw from: invisible "
                                             "(candidates the estimator cannot see) or open (at random over every "
                                             "candidate the ranked slots left).")] = _D["share_pool"],
