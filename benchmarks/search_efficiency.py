@@ -29,7 +29,9 @@ Arms (--scale full: 2500 steps, 20 robots, --runs 10):
                       cued-all (--mix cued-all: both add_state and add_cued_state), cued-pi,
                       cued-open, cued-spread and cued-turns (rankings of the visible slots, the
                       eighth to tenth runs), cued-ops (--invisible-ranker per-operator: the invisible
-                      share given to the operators in turn)
+                      share given to the operators in turn), turns-ops (cued-turns with it),
+                      turns-swap (cued-turns with --mix cued-swap: a new state may also be entered
+                      from a state full of transitions)
     aggregation, shelter: from random starts, 3 seeds, budget 1000: default, random, irace
     cued-open and cued-pi (the eighth run: --rank-by p-improve, cued-open also --share-pool open); cued-spread
     and cued-turns (the ninth run: --rank-by spread, and p-improve+spread; the tenth ran cued-turns in every
@@ -109,6 +111,9 @@ RANKER_OPTIONS: dict[str, dict[str, Any]] = {  # arm name -> SearchConfig option
     # cued-pi, its invisible share given to the operators in turn (the eleventh run): drawn uniformly, the share went
     # mostly to behaviour-parameter changes (40 % of the default's runs from elite 947) and seldom to new states
     "cued-ops": {"mix": "cued", "rank_by": "p-improve", "invisible_ranker": "per-operator"},
+    "turns-ops": {"mix": "cued", "rank_by": "p-improve+spread", "invisible_ranker": "per-operator"},  # both
+    # cued-turns, its new states also entered from a source full of transitions, in place of its least-fired one
+    "turns-swap": {"mix": "cued-swap", "rank_by": "p-improve+spread"},
 }
 RANKER_OPTIONS = {arm: {**PREVIOUS_MIX, **options} for arm, options in RANKER_OPTIONS.items()}
 # The loop of the first full run (up to commit bd1344d): visible candidates ranked by expected
@@ -150,7 +155,7 @@ FIFTH_RUN_ARMS = ("structural", "random-structural", "ranker-dawis", "visible1",
                   "cued", "random-cued", "cued-all",  # (the seventh run)
                   "cued-open", "cued-pi",  # (the eighth run)
                   "cued-spread", "cued-turns",  # (the ninth run)
-                  "cued-ops")  # (the eleventh run)
+                  "cued-ops", "turns-ops", "turns-swap")  # (the eleventh run)
 SCALES = {
     "full": Scale(2500, 20, 10, 30, (
         Scenario("foraging-random", "foraging", 2000, 5, ("default", "random", "irace", "diverse", "random-diverse",
@@ -444,7 +449,9 @@ def targets(figure: dict[str, dict[str, tuple[list[int], np.ndarray]]],
     # (the search's default, the random orders it must not fall below, the `all` arm): the ninth run's arm, the
     # eighth run's two candidates, the cued mix (the default since the seventh run), the mix of the runs before
     # it, and the second full run's loop
-    for default, randoms, all_ in (("cued-ops", ("random-cued", "random"), "all"),
+    for default, randoms, all_ in (("turns-swap", ("random-cued", "random"), "all"),
+                                   ("turns-ops", ("random-cued", "random"), "all"),
+                                   ("cued-ops", ("random-cued", "random"), "all"),
                                    ("cued-turns", ("random-cued", "random"), "all"),
                                    ("cued-spread", ("random-cued", "random"), "all"),
                                    ("cued-pi", ("random-cued", "random"), "all"),

@@ -229,6 +229,17 @@ def add_cued_state(fsm: FSM, rng: np.random.Generator, ctx: MutationContext) -> 
     return _add_state(fsm, rng, ctx, cued=ctx.observations is not None)
 
 
+def add_cued_state_swap(fsm: FSM, rng: np.random.Generator, ctx: MutationContext) -> Variant | None:
+    """`add_cued_state` from any state: a source with no room for one more transition (4) gets the entry in
+    place of its least-fired transition (in the traces; the first of equals). From elite 947 the source the
+    jumps came from, an exploration state, had all 4 transitions in 3 of 4 neighbourhoods of the default's
+    searches that had room for a state, so `add_cued_state` could not draw it there
+    (benchmarks/search_efficiency.py, arm turns-swap). Without traces, as `add_state`."""
+    if ctx.observations is None or ctx.activity is None:
+        return _add_state(fsm, rng, ctx, cued=False)
+    return _add_state(fsm, rng, ctx, cued=True, make_room=True)
+
+
 def _entry_fits(tr: Transition, observed: npt.NDArray[np.float64]) -> bool:
     """Whether `tr` fires at least once per robot and run, on at most CUE_MAX_RATE of the steps observed."""
     n = np.arange(observed.shape[0])[:, None]
@@ -237,9 +248,10 @@ def _entry_fits(tr: Transition, observed: npt.NDArray[np.float64]) -> bool:
     return 1.0 <= entries <= CUE_MAX_RATE * float(observed.sum())
 
 
-def _add_state(fsm: FSM, rng: np.random.Generator, ctx: MutationContext, *, cued: bool) -> Variant | None:
+def _add_state(fsm: FSM, rng: np.random.Generator, ctx: MutationContext, *, cued: bool,
+               make_room: bool = False) -> Variant | None:
     n = fsm.n_states
-    sources = [i for i, s in enumerate(fsm.states) if len(s.transitions) < MAX_TRANSITIONS]
+    sources = [i for i, s in enumerate(fsm.states) if make_room or len(s.transitions) < MAX_TRANSITIONS]
     if n >= ctx.max_states or not sources:
         return None
     behaviour = Behaviour(int(rng.integers(len(Behaviour))))
@@ -255,8 +267,17 @@ def _add_state(fsm: FSM, rng: np.random.Generator, ctx: MutationContext, *, cued
             entry = _random_condition(n, rng)
         else:
             return None  # no occasional cue in this state (it is seldom visited, or its robots see one thing)
-    new = _set_state(new, source, replace(new.states[source], transitions=new.states[source].transitions + (entry,)))
-    return _same_states(fsm, new, f"add state {n} ({behaviour.name.lower()}) entered from state {source}", ctx)
+    label = f"add state {n} ({behaviour.name.lower()}) entered from state {source}"
+    transitions = new.states[source].transitions
+    if len(transitions) < MAX_TRANSITIONS:
+        transitions = transitions + (entry,)
+    else:
+        fired = ctx.activity[source] if source < ctx.activity.shape[0] else np.zeros(MAX_TRANSITIONS)
+        j = int(np.argmin(fired[:len(transitions)]))
+        transitions = transitions[:j] + (entry,) + transitions[j + 1:]
+        label += f" in place of its transition {j}"
+    new = _set_state(new, source, replace(new.states[source], transitions=transitions))
+    return _same_states(fsm, new, label, ctx)
 
 
 def change_behaviour(fsm: FSM, rng: np.random.Generator, ctx: MutationContext) -> Variant | None:
@@ -387,6 +408,7 @@ OPERATORS: dict[str, Operator] = {
     "change_condition_param": change_condition_param,
     "change_initial_state": change_initial_state,
     "add_cued_state": add_cued_state,
+    "add_cued_state_swap": add_cued_state_swap,
 }
 
 #: Kuckling, Stutzle and Birattari's operators, in the order the mixes have always drawn them
@@ -409,6 +431,9 @@ MIXES: dict[str, dict[str, float]] = {
     "cued": {("add_cued_state" if name == "add_state" else name): 1.0 for name in ("vary_params", *_KUCKLING)},
     # every operator, both kinds of new state (benchmarks/search_efficiency.py, arm `cued-all`)
     "cued-all": {name: 1.0 for name in ("vary_params", *_KUCKLING, "add_cued_state")},
+    # `cued` with `add_cued_state_swap` in place of `add_cued_state` (arm `turns-swap`)
+    "cued-swap": {("add_cued_state_swap" if name == "add_state" else name): 1.0
+                  for name in ("vary_params", *_KUCKLING)},
 }
 
 

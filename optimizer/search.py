@@ -237,7 +237,7 @@ def _check_estimator(flag: str, name: str, options: dict[str, Any]) -> None:
 
     infos = {info["name"]: info for info in list_estimators()}
     if name not in infos:
-        known = [*infos, *RANKERS] if flag == "--estimator" else [*infos, "random"]
+        known = [*infos, *RANKERS] if flag == "--estimator" else [*infos, *BLIND_ORDERS]
         raise PfsmError(f"{flag} {name!r}: known are {', '.join(known)}")
     allowed = {**infos[name]["options"], **infos[name]["common_options"]}
     unknown = sorted(set(options) - set(allowed))

@@ -16,6 +16,7 @@ from optimizer.mutations import (
     OPERATORS,
     MutationContext,
     add_cued_state,
+    add_cued_state_swap,
     add_state,
     is_valid_design,
     neighbourhood,
@@ -175,10 +176,54 @@ def test_without_traces_a_cued_state_is_a_random_state(seed):
         add_state(fsm, np.random.default_rng(seed), MutationContext())
 
 
+@settings(max_examples=100, deadline=None)
+@given(designs.filter(lambda f: f.n_states < 4), st.integers(0, 2**32 - 1))
+def test_a_swapped_cued_state_takes_the_least_fired_place_of_a_full_source(fsm, seed):
+    """`add_cued_state_swap`: a valid design whose new state is entered on a cue; a source with room keeps all
+    its transitions, a full one loses exactly its least-fired one (the first of equals) to the entry."""
+    rng = np.random.default_rng(seed)
+    observations = rng.gamma(0.3, 40.0, size=(fsm.n_states, 6, 3))
+    activity = rng.integers(0, 3, size=(fsm.n_states, 4))
+    variant = add_cued_state_swap(fsm, rng, MutationContext(observations=observations, activity=activity))
+    if variant is None:
+        return
+    _check_variant(fsm, variant)
+    source, tr = _entry(variant)
+    assert 1.0 <= _fires(tr, observations[source]) <= CUE_MAX_RATE * observations[source].sum() + 1e-9
+    old, new = fsm.states[source].transitions, variant.fsm.states[source].transitions
+    if len(old) < 4:
+        assert new == old + (tr,) and "in place of" not in variant.label
+    else:
+        j = int(np.argmin(activity[source]))
+        assert new == old[:j] + (tr,) + old[j + 1:]
+        assert variant.label.endswith(f"in place of its transition {j}")
+
+
+def test_the_swap_reaches_the_full_exploration_state_of_elite_947():
+    """947's exploration states 0 and 2 have 4 transitions each: `add_cued_state` only enters new states from the
+    stop state 1, the swap from every state."""
+    fsm = ELITES[1]
+    observations = np.zeros((3, 3, 3))
+    observations[:, 0, int(Condition.GRAY_FLOOR)] = 900
+    observations[:, 0, int(Condition.BLACK_FLOOR)] = 30
+    activity = np.array([[5, 0, 9, 9], [3, 0, 0, 0], [1, 1, 0, 4]])
+    ctx = MutationContext(observations=observations, activity=activity)
+    plain = {_entry(v)[0] for v in (add_cued_state(fsm, np.random.default_rng(s), ctx) for s in range(60)) if v}
+    swapped = [v for v in (add_cued_state_swap(fsm, np.random.default_rng(s), ctx) for s in range(60)) if v]
+    assert plain == {1}
+    assert {_entry(v)[0] for v in swapped} == {0, 1, 2}
+    for v in swapped:
+        source, tr = _entry(v)
+        if source != 1:
+            j = {0: 1, 2: 2}[source]
+            assert v.fsm.states[source].transitions[j] == tr and v.label.endswith(f"transition {j}")
+
+
 def test_the_cued_mix_replaces_add_state():
     assert set(MIXES["cued"]) == set(MIXES["all"]) - {"add_state"} | {"add_cued_state"}
     assert "add_cued_state" not in MIXES["all"] and "add_cued_state" not in MIXES["kuckling"]
     assert set(MIXES["cued-all"]) == set(MIXES["all"]) | {"add_cued_state"}
+    assert set(MIXES["cued-swap"]) == set(MIXES["cued"]) - {"add_cued_state"} | {"add_cued_state_swap"}
 
 
 @pytest.mark.parametrize("mix", sorted(MIXES))

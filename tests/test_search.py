@@ -685,3 +685,5 @@ def test_per_operator_share_races_distinct_operators(tmp_path):
         assert len(set(ops)) == min(len(ops), len(pool)), (ops, pool)
         checked += len(ops) > 1
     assert checked
+    with pytest.raises(PfsmError, match="--invisible-ranker 'bogus': known are .*random, per-operator"):
+        SearchConfig(invisible_ranker="bogus")
