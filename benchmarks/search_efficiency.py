@@ -31,7 +31,8 @@ Arms (--scale full: 2500 steps, 20 robots, --runs 10):
                       eighth to tenth runs), cued-ops (--invisible-ranker per-operator: the invisible
                       share given to the operators in turn), turns-ops (cued-turns with it),
                       turns-swap (cued-turns with --mix cued-swap: a new state may also be entered
-                      from a state full of transitions)
+                      from a state full of transitions), turns-replace (cued-turns with --mix
+                      cued-replace: at the state cap, a state makes way for a cued one)
     aggregation, shelter: from random starts, 3 seeds, budget 1000: default, random, irace
     cued-open and cued-pi (the eighth run: --rank-by p-improve, cued-open also --share-pool open); cued-spread
     and cued-turns (the ninth run: --rank-by spread, and p-improve+spread; the tenth ran cued-turns in every
@@ -114,6 +115,8 @@ RANKER_OPTIONS: dict[str, dict[str, Any]] = {  # arm name -> SearchConfig option
     "turns-ops": {"mix": "cued", "rank_by": "p-improve+spread", "invisible_ranker": "per-operator"},  # both
     # cued-turns, its new states also entered from a source full of transitions, in place of its least-fired one
     "turns-swap": {"mix": "cued-swap", "rank_by": "p-improve+spread"},
+    # cued-turns, with a move that frees a place for a cued state at the state cap (remove one, add one)
+    "turns-replace": {"mix": "cued-replace", "rank_by": "p-improve+spread"},
 }
 RANKER_OPTIONS = {arm: {**PREVIOUS_MIX, **options} for arm, options in RANKER_OPTIONS.items()}
 # The loop of the first full run (up to commit bd1344d): visible candidates ranked by expected
@@ -155,7 +158,7 @@ FIFTH_RUN_ARMS = ("structural", "random-structural", "ranker-dawis", "visible1",
                   "cued", "random-cued", "cued-all",  # (the seventh run)
                   "cued-open", "cued-pi",  # (the eighth run)
                   "cued-spread", "cued-turns",  # (the ninth run)
-                  "cued-ops", "turns-ops", "turns-swap")  # (the eleventh run)
+                  "cued-ops", "turns-ops", "turns-swap", "turns-replace")  # (the eleventh run)
 SCALES = {
     "full": Scale(2500, 20, 10, 30, (
         Scenario("foraging-random", "foraging", 2000, 5, ("default", "random", "irace", "diverse", "random-diverse",
@@ -449,7 +452,8 @@ def targets(figure: dict[str, dict[str, tuple[list[int], np.ndarray]]],
     # (the search's default, the random orders it must not fall below, the `all` arm): the ninth run's arm, the
     # eighth run's two candidates, the cued mix (the default since the seventh run), the mix of the runs before
     # it, and the second full run's loop
-    for default, randoms, all_ in (("turns-swap", ("random-cued", "random"), "all"),
+    for default, randoms, all_ in (("turns-replace", ("random-cued", "random"), "all"),
+                                   ("turns-swap", ("random-cued", "random"), "all"),
                                    ("turns-ops", ("random-cued", "random"), "all"),
                                    ("cued-ops", ("random-cued", "random"), "all"),
                                    ("cued-turns", ("random-cued", "random"), "all"),

@@ -92,7 +92,8 @@ DISAGREEMENT = "model"  # the estimator whose distance scales the calibrated int
 #: the local-search experiment calibrates its intervals per family of the operator that made a neighbour (known
 #: before simulating, as the prediction experiment's kinds are); every other operator changes a transition
 OPERATOR_FAMILY = {"vary_params": "params", "remove_state": "removal", "add_state": "behaviour",
-                   "add_cued_state": "behaviour", "add_cued_state_swap": "behaviour", "change_behaviour": "behaviour",
+                   "add_cued_state": "behaviour", "add_cued_state_swap": "behaviour",
+                   "replace_with_cued_state": "behaviour", "change_behaviour": "behaviour",
                    "change_behaviour_param": "behaviour", "change_initial_state": "initial state"}
 FAMILIES = ("params", "transition", "removal", "behaviour", "initial state")
 

@@ -240,6 +240,30 @@ def add_cued_state_swap(fsm: FSM, rng: np.random.Generator, ctx: MutationContext
     return _add_state(fsm, rng, ctx, cued=True, make_room=True)
 
 
+def replace_with_cued_state(fsm: FSM, rng: np.random.Generator, ctx: MutationContext) -> Variant | None:
+    """At the state cap, `remove_state` then `add_cued_state`: a random state (one whose removal leaves a valid
+    design) makes way for a new state entered on a cue. With `--max-states` states no state can be added, and
+    from elite 947 the default's searches spent 35 to 58 % of their neighbourhoods there, after a first new
+    state had taken the last place (benchmarks/search_efficiency.py, arm turns-replace). Needs traces."""
+    if fsm.n_states < ctx.max_states or ctx.observations is None:
+        return None
+    for k in rng.permutation(fsm.n_states):
+        removed = remove_state(fsm, int(k))
+        if is_valid_design(removed.fsm, ctx.max_states):
+            break
+    else:
+        return None
+    kept = [s for s in range(fsm.n_states) if s != k]
+    rows = np.zeros((len(kept),) + ctx.observations.shape[1:])
+    for new_index, s in enumerate(kept):
+        if s < ctx.observations.shape[0]:
+            rows[new_index] = ctx.observations[s]
+    added = _add_state(removed.fsm, rng, replace(ctx, observations=rows, activity=None), cued=True)
+    if added is None:
+        return None
+    return Variant(added.fsm, removed.state_map, f"remove state {k}, {added.label}")
+
+
 def _entry_fits(tr: Transition, observed: npt.NDArray[np.float64]) -> bool:
     """Whether `tr` fires at least once per robot and run, on at most CUE_MAX_RATE of the steps observed."""
     n = np.arange(observed.shape[0])[:, None]
@@ -409,6 +433,7 @@ OPERATORS: dict[str, Operator] = {
     "change_initial_state": change_initial_state,
     "add_cued_state": add_cued_state,
     "add_cued_state_swap": add_cued_state_swap,
+    "replace_with_cued_state": replace_with_cued_state,
 }
 
 #: Kuckling, Stutzle and Birattari's operators, in the order the mixes have always drawn them
@@ -431,6 +456,9 @@ MIXES: dict[str, dict[str, float]] = {
     "cued": {("add_cued_state" if name == "add_state" else name): 1.0 for name in ("vary_params", *_KUCKLING)},
     # every operator, both kinds of new state (benchmarks/search_efficiency.py, arm `cued-all`)
     "cued-all": {name: 1.0 for name in ("vary_params", *_KUCKLING, "add_cued_state")},
+    # `cued` and `replace_with_cued_state`, for the FSMs at the state cap (arm `turns-replace`)
+    "cued-replace": {**{("add_cued_state" if name == "add_state" else name): 1.0
+                        for name in ("vary_params", *_KUCKLING)}, "replace_with_cued_state": 1.0},
     # `cued` with `add_cued_state_swap` in place of `add_cued_state` (arm `turns-swap`)
     "cued-swap": {("add_cued_state_swap" if name == "add_state" else name): 1.0
                   for name in ("vary_params", *_KUCKLING)},

@@ -23,6 +23,7 @@ from optimizer.mutations import (
     observation_counts,
     operator_of,
     reachable,
+    replace_with_cued_state,
     transition_activity,
     vary_params,
 )
@@ -219,10 +220,31 @@ def test_the_swap_reaches_the_full_exploration_state_of_elite_947():
             assert v.fsm.states[source].transitions[j] == tr and v.label.endswith(f"transition {j}")
 
 
+@settings(max_examples=100, deadline=None)
+@given(designs.filter(lambda f: f.n_states == 4), st.integers(0, 2**32 - 1))
+def test_at_the_cap_a_state_makes_way_for_a_cued_one(fsm, seed):
+    """`replace_with_cued_state`: one state removed (the map says which), a new one entered on a cue of its source
+    as the source's robots met it in the current's traces; still 4 states, a valid design."""
+    rng = np.random.default_rng(seed)
+    observations = rng.gamma(0.3, 40.0, size=(fsm.n_states, 6, 3))
+    variant = replace_with_cued_state(fsm, rng, MutationContext(observations=observations))
+    if variant is None:
+        return
+    _check_variant(fsm, variant)
+    assert variant.fsm.n_states == 4 and variant.state_map.count(None) == 1
+    k = variant.state_map.index(None)
+    assert variant.label.startswith(f"remove state {k}, add state 3 (")
+    source, tr = _entry(variant)
+    old_source = variant.state_map.index(source)
+    assert 1.0 <= _fires(tr, observations[old_source]) <= CUE_MAX_RATE * observations[old_source].sum() + 1e-9
+    assert replace_with_cued_state(ELITES[1], rng, MutationContext(observations=observations)) is None  # 3 states
+
+
 def test_the_cued_mix_replaces_add_state():
     assert set(MIXES["cued"]) == set(MIXES["all"]) - {"add_state"} | {"add_cued_state"}
     assert "add_cued_state" not in MIXES["all"] and "add_cued_state" not in MIXES["kuckling"]
     assert set(MIXES["cued-all"]) == set(MIXES["all"]) | {"add_cued_state"}
+    assert set(MIXES["cued-replace"]) == set(MIXES["cued"]) | {"replace_with_cued_state"}
     assert set(MIXES["cued-swap"]) == set(MIXES["cued"]) - {"add_cued_state"} | {"add_cued_state_swap"}
 
 
