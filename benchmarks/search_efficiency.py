@@ -39,7 +39,9 @@ Arms (--scale full: 2500 steps, 20 robots, --runs 10):
     scenario, and aggregation and shelter with `--seeds 10 --arms random-cued cued-pi cued-turns`)
     Every arm but the cued ones draws the mix `all`, the search's default before the seventh run
     (PREVIOUS_MIX), and every arm that names no --rank-by ranks by the point delta, the default
-    before the eighth; `cued-pi` is the search's default since.
+    before the eighth; `cued-pi` was the search's default from the eighth run, `cued-turns` is since the
+    eleventh (which ran cued-ops, turns-swap and turns-replace from elite 947, cued-turns at 10 seeds
+    there, and foraging from random starts with `--seeds 10 --arms cued-turns cued-pi random-cued`).
     <arm>-v2: the same arm without coupled replay (see V2_LOOP), the second full run
     <arm>-v1: the same arm with the loop of the first full run (see V1_LOOP; kept in the
               run directories and in ranker_in_search.py, no longer in these tables)
@@ -129,7 +131,7 @@ V2_LOOP = {"replay": False}
 RANKER_OPTIONS |= ({f"{arm}-v1": {**V1_LOOP, **options} for arm, options in RANKER_OPTIONS.items()}
                    | {f"{arm}-v2": {**V2_LOOP, **options} for arm, options in RANKER_OPTIONS.items()})
 # Every arm that names no ranking key ranked by the point delta, the search's default before the eighth run (its
-# default since is `cued-pi`: the cued mix with --rank-by p-improve)
+# default since was `cued-pi`, the cued mix with --rank-by p-improve, and is `cued-turns` since the eleventh)
 RANKER_OPTIONS = {arm: {"rank_by": "estimate", **options} for arm, options in RANKER_OPTIONS.items()}
 
 
@@ -528,7 +530,7 @@ def _bands(a: tuple[float, float, float, int], b: tuple[float, float, float, int
 
 #: the arms the figure draws (the tables have every arm), with their legend: a dozen overlapping bands hid the
 #: default's curve, and tab10 gave two arms of a panel the same colour
-PLOTTED = {"cued-pi": "default (mix cued, p-improve)", "cued": "mix cued, point delta (previous default)",
+PLOTTED = {"cued-turns": "default (mix cued, p-improve+spread)", "cued-pi": "mix cued, p-improve (previous default)",
            "random-cued": "random (mix cued)", "random": "random (mix all)", "irace": "irace 3.5"}
 
 

@@ -96,9 +96,11 @@ class SearchConfig:
     runs: int = 10  # seeds an FSM must be measured on to be accepted (the same for every FSM)
     estimator: str = "dwis"  # an estimator name, or a ranker in RANKERS
     estimator_options: dict[str, Any] = field(default_factory=dict)
-    #: see RANK_BY; the probability of improvement: its top 2 kept more of a race's gain than the point delta's
-    #: in every scenario of benchmarks/ranking_probe.py, and kept the elite target (benchmarks/search_efficiency.py)
-    rank_by: str = "p-improve"
+    #: see RANK_BY; the first ranked slot by the probability of improvement, the second by the width of the predicted
+    #: gain's interval (a race profits from large changes, and D_WIS tells their sign: its point delta predicts what
+    #: these picks then measure in every mission); the one ranking that met the elite target over 10 seeds
+    #: (benchmarks/search_efficiency.py, arm cued-turns; the eleventh run)
+    rank_by: str = "p-improve+spread"
     invisible_slots: int = 4  # of the top-k, for what the estimator cannot see (they buy more: ranker_in_search.py)
     invisible_ranker: str = "random"  # or an estimator that sees behaviour changes, e.g. "model"
     #: where the invisible share's slots draw from: "invisible" (the candidates the estimator cannot see) or
