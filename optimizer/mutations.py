@@ -233,8 +233,8 @@ def add_cued_state_swap(fsm: FSM, rng: np.random.Generator, ctx: MutationContext
     """`add_cued_state` from any state: a source with no room for one more transition (4) gets the entry in
     place of its least-fired transition (in the traces; the first of equals). From elite 947 the source the
     jumps came from, an exploration state, had all 4 transitions in 3 of 4 neighbourhoods of the default's
-    searches that had room for a state, so `add_cued_state` could not draw it there
-    (benchmarks/search_efficiency.py, arm turns-swap). Without traces, as `add_state`."""
+    searches that had room for a state, so `add_cued_state` could not draw it there. Not better: the searches
+    reached the state cap sooner (benchmarks/search_efficiency.py, arm turns-swap). Without traces, as `add_state`."""
     if ctx.observations is None or ctx.activity is None:
         return _add_state(fsm, rng, ctx, cued=False)
     return _add_state(fsm, rng, ctx, cued=True, make_room=True)
@@ -243,7 +243,7 @@ def add_cued_state_swap(fsm: FSM, rng: np.random.Generator, ctx: MutationContext
 def replace_with_cued_state(fsm: FSM, rng: np.random.Generator, ctx: MutationContext) -> Variant | None:
     """At the state cap, `remove_state` then `add_cued_state`: a random state (one whose removal leaves a valid
     design) makes way for a new state entered on a cue. With `--max-states` states no state can be added, and
-    from elite 947 the default's searches spent 35 to 58 % of their neighbourhoods there, after a first new
+    from elite 947 the default's searches spent 35 to 41 % of their neighbourhoods there, after a first new
     state had taken the last place (benchmarks/search_efficiency.py, arm turns-replace). Needs traces."""
     if fsm.n_states < ctx.max_states or ctx.observations is None:
         return None

@@ -75,7 +75,8 @@ PROGRESS = ("fresh", "accepted")
 #: `--invisible-ranker` orders besides an estimator: a random order of the pool, or one that gives the slots to the
 #: operators in turn (a random order of the operators, a random candidate of each): drawn uniformly, the share
 #: went mostly to behaviour-parameter changes, the operator that spawns the most invisible candidates and buys
-#: the least per run, and seldom to new states, which buy the most (benchmarks/ranker_in_search.py, section 4)
+#: the least per run, and seldom to new states, which buy the most (benchmarks/ranker_in_search.py, section 4); in
+#: turns it raced no more new states from elite 947 (benchmarks/search_efficiency.py, arm cued-ops: not better)
 BLIND_ORDERS = ("random", "per-operator")
 SHARE_POOLS = ("invisible", "open")
 #: options added to SearchConfig after logs of this LOG_VERSION were written, with the value that reproduces how
@@ -102,7 +103,7 @@ class SearchConfig:
     #: (benchmarks/search_efficiency.py, arm cued-turns; the eleventh run)
     rank_by: str = "p-improve+spread"
     invisible_slots: int = 4  # of the top-k, for what the estimator cannot see (they buy more: ranker_in_search.py)
-    invisible_ranker: str = "random"  # or an estimator that sees behaviour changes, e.g. "model"
+    invisible_ranker: str = "random"  # or "per-operator" (BLIND_ORDERS), or an estimator that sees them, e.g. "model"
     #: where the invisible share's slots draw from: "invisible" (the candidates the estimator cannot see) or
     #: "open" (at random over every open candidate the ranked slots left, visible ones included, as the
     #: random ranker draws: benchmarks/ranking_probe.py found no group, visible or invisible, that adds more
@@ -286,8 +287,8 @@ def ranked_in_turns(candidates: list[int], info: list[dict], keys: list[str],
 
 
 def per_operator_order(candidates: list[int], operators: list[str], rng: np.random.Generator) -> list[int]:
-    """`candidates` in turns over their operators: a random order of the operators (first seen first shuffled),
-    each taking a random one of its candidates per turn, until every candidate is placed."""
+    """`candidates` in turns over their operators: in a random order of the operators, each takes a random one of
+    its candidates per turn, until every candidate is placed."""
     groups: dict[str, list[int]] = {}
     for i, op in zip(candidates, operators, strict=True):
         groups.setdefault(op, []).append(i)
