@@ -29,7 +29,7 @@ Arms (--scale full: 2500 steps, 20 robots, --runs 10):
                       cued-all (--mix cued-all: both add_state and add_cued_state), cued-pi,
                       cued-open, cued-spread and cued-turns (rankings of the visible slots, the
                       eighth to tenth runs), cued-ops (--invisible-ranker per-operator: the invisible
-                      share given to the operators in turn), turns-ops (cued-turns with it),
+                      share given to the operators in turn),
                       turns-swap (cued-turns with --mix cued-swap: a new state may also be entered
                       from a state full of transitions), turns-replace (cued-turns with --mix
                       cued-replace: at the state cap, a state makes way for a cued one)
@@ -114,7 +114,6 @@ RANKER_OPTIONS: dict[str, dict[str, Any]] = {  # arm name -> SearchConfig option
     # cued-pi, its invisible share given to the operators in turn (the eleventh run): drawn uniformly, the share went
     # mostly to behaviour-parameter changes (40 % of the default's runs from elite 947) and seldom to new states
     "cued-ops": {"mix": "cued", "rank_by": "p-improve", "invisible_ranker": "per-operator"},
-    "turns-ops": {"mix": "cued", "rank_by": "p-improve+spread", "invisible_ranker": "per-operator"},  # both
     # cued-turns, its new states also entered from a source full of transitions, in place of its least-fired one
     "turns-swap": {"mix": "cued-swap", "rank_by": "p-improve+spread"},
     # cued-turns, with a move that frees a place for a cued state at the state cap (remove one, add one)
@@ -160,7 +159,7 @@ FIFTH_RUN_ARMS = ("structural", "random-structural", "ranker-dawis", "visible1",
                   "cued", "random-cued", "cued-all",  # (the seventh run)
                   "cued-open", "cued-pi",  # (the eighth run)
                   "cued-spread", "cued-turns",  # (the ninth run)
-                  "cued-ops", "turns-ops", "turns-swap", "turns-replace")  # (the eleventh run)
+                  "cued-ops", "turns-swap", "turns-replace")  # (the eleventh run)
 SCALES = {
     "full": Scale(2500, 20, 10, 30, (
         Scenario("foraging-random", "foraging", 2000, 5, ("default", "random", "irace", "diverse", "random-diverse",
@@ -456,7 +455,6 @@ def targets(figure: dict[str, dict[str, tuple[list[int], np.ndarray]]],
     # it, and the second full run's loop
     for default, randoms, all_ in (("turns-replace", ("random-cued", "random"), "all"),
                                    ("turns-swap", ("random-cued", "random"), "all"),
-                                   ("turns-ops", ("random-cued", "random"), "all"),
                                    ("cued-ops", ("random-cued", "random"), "all"),
                                    ("cued-turns", ("random-cued", "random"), "all"),
                                    ("cued-spread", ("random-cued", "random"), "all"),

@@ -247,12 +247,10 @@ def replace_with_cued_state(fsm: FSM, rng: np.random.Generator, ctx: MutationCon
     state had taken the last place (benchmarks/search_efficiency.py, arm turns-replace). Needs traces."""
     if fsm.n_states < ctx.max_states or ctx.observations is None:
         return None
-    for k in rng.permutation(fsm.n_states):
-        removed = remove_state(fsm, int(k))
-        if is_valid_design(removed.fsm, ctx.max_states):
-            break
-    else:
+    removed = remove_a_state(fsm, rng, ctx)
+    if removed is None:
         return None
+    k = removed.state_map.index(None)
     kept = [s for s in range(fsm.n_states) if s != k]
     rows = np.zeros((len(kept),) + ctx.observations.shape[1:])
     for new_index, s in enumerate(kept):
@@ -441,6 +439,11 @@ _KUCKLING = ("remove_state", "add_state", "change_behaviour", "change_behaviour_
              "remove_transition", "change_transition_end", "change_condition", "change_condition_param",
              "change_initial_state")
 
+def _with_new_state(operator: str) -> dict[str, float]:
+    """The mix `all` with `operator` in place of `add_state`, in the same draw order."""
+    return {(operator if name == "add_state" else name): 1.0 for name in ("vary_params", *_KUCKLING)}
+
+
 #: Named operator mixes (operator -> weight).
 MIXES: dict[str, dict[str, float]] = {
     "thesis-params": {"vary_params": 1.0},
@@ -453,15 +456,13 @@ MIXES: dict[str, dict[str, float]] = {
     "structural": {name: 3.0 if name in ("add_state", "change_behaviour") else 1.0
                    for name in ("vary_params", *_KUCKLING)},
     # `all` with `add_cued_state` in place of `add_state` (benchmarks/search_efficiency.py, arm `cued`)
-    "cued": {("add_cued_state" if name == "add_state" else name): 1.0 for name in ("vary_params", *_KUCKLING)},
+    "cued": _with_new_state("add_cued_state"),
     # every operator, both kinds of new state (benchmarks/search_efficiency.py, arm `cued-all`)
     "cued-all": {name: 1.0 for name in ("vary_params", *_KUCKLING, "add_cued_state")},
     # `cued` and `replace_with_cued_state`, for the FSMs at the state cap (arm `turns-replace`)
-    "cued-replace": {**{("add_cued_state" if name == "add_state" else name): 1.0
-                        for name in ("vary_params", *_KUCKLING)}, "replace_with_cued_state": 1.0},
+    "cued-replace": {**_with_new_state("add_cued_state"), "replace_with_cued_state": 1.0},
     # `cued` with `add_cued_state_swap` in place of `add_cued_state` (arm `turns-swap`)
-    "cued-swap": {("add_cued_state_swap" if name == "add_state" else name): 1.0
-                  for name in ("vary_params", *_KUCKLING)},
+    "cued-swap": _with_new_state("add_cued_state_swap"),
 }
 
 
