@@ -55,12 +55,15 @@ from benchmarks.prediction_quality import AGGREGATION, ELITES, SHELTER  # noqa: 
 from benchmarks.search_efficiency import SearchRecords, best_so_far  # noqa: E402
 from estimators import (  # noqa: E402
     conformal_stretch,
+    denoised_means,
     interval_coverage,
     leave_one_group_out_coverage,
     mean_within_spearman,
     needed_stretch,
+    noise_ceiling_spearman,
     nse,
     p_k,
+    p_k_noise_ceiling,
     p_k_perfect,
     p_k_random,
 )
@@ -86,6 +89,13 @@ THESIS_SPEARMAN = {"params-mild": {"dwis": 0.70, "dawis": 0.93, "ire": 0.0, "cwp
                    "removal": {"dwis": 0.67, "dawis": 0.80, "ire": 0.81, "cwpdis": 0.69, "model": -0.06, "mis": 0.29}}
 THESIS_NSE = {"params-mild": {"dwis": 1.28, "dawis": 1.33, "naive": 7.6},
               "removal": {"dawis": 1.42, "dwis": 5.96, "ire": 8.86, "model": 20.1, "naive": 19.9}}
+#: issue 10's targets: within-base Spearman per mission and kind; p_3(30)'s share of the way from random to perfect;
+#: the coverage of the intervals
+SPEARMAN_TARGETS = {"foraging": {"params-mild": 0.85, "removal": 0.9},
+                    "aggregation": {"params-mild": 0.85, "removal": 0.9},
+                    "shelter": {"params-mild": 0.5, "removal": 0.5}}
+P3_TARGET = 0.5
+COVERAGE_TARGET = (0.90, 0.97)
 Z = 1.96  # interval widening: z x the measured mean's standard error
 LEVEL = 0.95  # the coverage the calibrated intervals aim at (the issue: 90-97%)
 DISAGREEMENT = "model"  # the estimator whose distance scales the calibrated intervals: the other family
@@ -436,6 +446,50 @@ def way_to_perfect(table: dict[str, list[tuple[float, float, int]]], estimator: 
     return (rnd - est) / (rnd - best) if rnd != best else math.nan
 
 
+def spearman_ceiling(rows: list[dict], kind: str, runs_factor: float = 1.0) -> float:
+    """The within-base Spearman a predictor of the true means would expect against these measurements (on
+    `runs_factor` times their runs)."""
+    sel = [r for r in rows if r["kind"] == kind]
+    return noise_ceiling_spearman(_col(sel, "measured_mean"), _col(sel, "measured_se"), [r["base"] for r in sel],
+                                  runs_factor=runs_factor)[0]
+
+
+RUNS_FACTORS = (2, 4, 8, 16, 32, 64)  # how many times the runs a target's measurement could take, for the words
+
+
+def flat_bases(rows: list[dict], kind: str) -> tuple[int, int]:
+    """(bases whose `denoised_means` for `kind` are all equal, bases with at least 2 targets of it)."""
+    flat = total = 0
+    for base in dict.fromkeys(r["base"] for r in rows):
+        sel = [r for r in rows if r["base"] == base and r["kind"] == kind]
+        if len(sel) >= 2:
+            total += 1
+            flat += np.ptp(denoised_means(_col(sel, "measured_mean"), _col(sel, "measured_se"))) == 0
+    return flat, total
+
+
+def runs_to_reach(rows: list[dict], kind: str, target: float) -> int | None:
+    """The fewest runs per target (the report's runs x a power of 2, up to 64) at which the Spearman ceiling reaches
+    `target`; None if not even 64 times the runs would."""
+    runs = int(rows[0]["runs"])
+    return next((runs * f for f in RUNS_FACTORS if spearman_ceiling(rows, kind, f) >= target), None)
+
+
+def p_k_ceiling(rows: list[dict], k: int = 3) -> tuple[float, float, float, float]:
+    """(random, oracle, perfect, the oracle's share of the way from random to perfect): mean p_k over the
+    neighbourhoods, each measured again in simulation around its `denoised_means` (`estimators.p_k_noise_ceiling`)."""
+    trios = []
+    for base in dict.fromkeys(r["base"] for r in rows):
+        sel = [r for r in rows if r["base"] == base]
+        if sel[0]["base_mean"] > 0 and k <= len(sel):
+            trios.append(p_k_noise_ceiling(sel[0]["base_mean"], _col(sel, "measured_mean"), _col(sel, "measured_se"),
+                                           k))
+    if not trios:
+        return math.nan, math.nan, math.nan, math.nan
+    rnd, oracle, perfect = (float(x) for x in np.mean(trios, axis=0))
+    return rnd, oracle, perfect, (rnd - oracle) / (rnd - perfect) if rnd != perfect else math.nan
+
+
 def _mean_se(values: list[float]) -> tuple[float, float, int]:
     if not values:
         return math.nan, math.nan, 0
@@ -653,6 +707,66 @@ def thesis_comparison(rows: list[dict], mission: str, experiment: str) -> list[s
     return out
 
 
+def target_lines(rows: list[dict], mission: str, experiment: str) -> list[str]:
+    """Each of issue 10's targets this report measures: the best estimator, dwis, the noise ceiling, the verdict."""
+    def verdict(best: float, target: float, ceiling: float, unit: str = "", needed: str = "") -> str:
+        if best >= target:
+            return "met"
+        scale = 100 if unit else 1  # a share in points of %, or a correlation
+        side = "below" if ceiling >= best else "above"  # above: the estimator's luck on few targets
+        gap = (f"missed by {fmt(scale * (target - best), 0 if unit else 2)}{' points' if unit else ''} "
+               f"({fmt(scale * abs(ceiling - best), 0 if unit else 2)} {side} the ceiling)")
+        if ceiling < target:
+            return (f"{gap}; the ceiling is below the target too: with these measurements not even the true means "
+                    f"would be seen to meet it{needed}")
+        return f"{gap}; the ceiling is above the target, so the estimators fall short, not the measurements"
+
+    out = []
+    if experiment == "prediction":
+        sp = spearman_table(rows)
+        for kind, target in SPEARMAN_TARGETS[mission].items():
+            if kind not in sp:
+                continue
+            values = {e: sp[kind][e][0] for e in ESTIMATORS}
+            defined = {e: v for e, v in values.items() if not math.isnan(v)}
+            best = max(defined, key=defined.get) if defined else None
+            ceiling = spearman_ceiling(rows, kind)
+            needed = ""
+            if best and defined[best] < target and ceiling < target:
+                runs = runs_to_reach(rows, kind, target)
+                flat = flat_bases(rows, kind)
+                needed = (f" (the ceiling reaches {fmt(target)} at {runs} runs per target)" if runs else
+                          f" (not even at {int(rows[0]['runs']) * RUNS_FACTORS[-1]} runs per target: on {flat[0]} of "
+                          f"{flat[1]} bases the targets' measured spread is within their noise, so the ceiling takes "
+                          f"their true means as equal)")
+            out.append(f"- {kind}, within-base Spearman at least {fmt(target)}: best {_best_ranking(sp[kind])}, dwis "
+                       f"{fmt(values['dwis'])}; ceiling {fmt(ceiling)}; "
+                       + (verdict(defined[best], target, ceiling, needed=needed) if best else "undefined") + ".")
+    else:
+        table = p_k_table(rows)
+        ways = {e: way_to_perfect(table, e) for e in ESTIMATORS}
+        defined = {e: v for e, v in ways.items() if not math.isnan(v)}
+        ceiling = p_k_ceiling(rows, 3)[3]
+        if defined:
+            best = max(defined, key=defined.get)
+            out.append(f"- p_3({len(rows) // max(1, len({r['base'] for r in rows}))}) at least {P3_TARGET:.0%} of the "
+                       f"way from random to perfect: best {best} ({fmt(100 * defined[best], 0)} %), dwis "
+                       f"{fmt(100 * ways['dwis'], 0)} %; the oracle's ceiling {fmt(100 * ceiling, 0)} %; "
+                       + verdict(defined[best], P3_TARGET, ceiling, unit="%") + ".")
+    low, high = COVERAGE_TARGET
+    groups = ([g for g in FAMILIES if any(calibration_group(r) == g for r in rows)] if experiment == "local-search"
+              else kinds_of(rows))
+    cells = []
+    for g in groups:
+        sel = [r for r in rows if calibration_group(r) == g]
+        cov = calibrated(sel, "dwis", DISAGREEMENT)[0]
+        cells.append(f"{g} {fmt(100 * coverage(sel, 'dwis', True), 0)} -> {fmt(100 * cov, 0)} %")
+    out.append(f"- Interval coverage {low:.0%}-{high:.0%}, dwis, bootstrap (widened) -> calibrated by disagreement "
+               f"(leave one base out): " + ", ".join(cells) + "; the calibrated intervals meet it by construction "
+               "wherever a factor exists, their widths are in the tables above.")
+    return out
+
+
 def write_report(out: Path, plan: dict, rows: list[dict], experiment: str, mission: str, scale_name: str,
                  command: str, sessions: list[dict], figure_names: list[str]) -> Path:
     scale = Scale(**plan["config"]["scale"])
@@ -719,10 +833,14 @@ def write_report(out: Path, plan: dict, rows: list[dict], experiment: str, missi
               "the measurements are all equal: naive, and ire on anything but removals, where the thesis reports 0). "
               "Signal/noise: median over bases of the spread of "
               "the targets' measured means over their standard error; below ~1 the targets differ by less than "
-              "the measurement noise, and no ranking can be checked.", ""]
-    lines += _md_table(["kind", *ESTIMATORS, "signal/noise"],
+              "the measurement noise, and no ranking can be checked. Ceiling: the within-base Spearman that a "
+              "predictor of every target's *true* mean would expect against these measurements "
+              "(`estimators.noise_ceiling_spearman`: the true means guessed by shrinking each base's measured means "
+              "until their spread is the measured one less the noise's, then measured again in simulation with the "
+              "targets' standard errors); no estimator can be expected above it.", ""]
+    lines += _md_table(["kind", *ESTIMATORS, "signal/noise", "ceiling"],
                        [[k] + [f"{fmt(sp[k][e][0])} ({sp[k][e][1]})" for e in ESTIMATORS]
-                        + [fmt(signal_to_noise(rows, k))] for k in kinds])
+                        + [fmt(signal_to_noise(rows, k)), fmt(spearman_ceiling(rows, k))] for k in kinds])
     lines += ["", "## Values: NSE medians", "",
               "Median over targets of the normalised squared error (J - P)^2 / J (P^2 where J = 0).", ""]
     lines += _md_table(["kind", *ESTIMATORS], [[k] + [fmt(nse_median([r for r in rows if r["kind"] == k], e))
@@ -782,6 +900,15 @@ def write_report(out: Path, plan: dict, rows: list[dict], experiment: str, missi
         lines += _md_table(["ranking", *(f"k={k}" for k in range(1, 5))],
                            [[n] + [f"{fmt(c[0], 3)} +- {fmt(c[1], 3)} ({c[2]})" for c in cells]
                             for n, cells in table.items()])
+        rnd, oracle, perfect, way = p_k_ceiling(rows, 3)
+        lines += ["", "The perfect ranking's best is the luckiest of N noisy means, above the best true mean. The "
+                  "noise ceiling (`estimators.p_k_noise_ceiling`): each neighbourhood's true means guessed as for the "
+                  "Spearman ceiling and measured again in simulation, a ranking by the true means (the oracle) "
+                  f"against the random and the perfect ranking of each new measurement. At k = 3: random "
+                  f"{fmt(rnd, 3)}, oracle {fmt(oracle, 3)}, perfect {fmt(perfect, 3)}: the oracle goes "
+                  f"{fmt(100 * way, 0)} % of the way from random to perfect (k = 1, 2, 4: "
+                  + ", ".join(f"{fmt(100 * p_k_ceiling(rows, k)[3], 0)} %" for k in (1, 2, 4))
+                  + "), the most an estimator can be expected to go here."]
     if experiment == "prediction":
         lines += ["", "## The thesis (ARGoS) beside this run", "",
                   "Within-base Spearman and NSE medians for parameter variants and removals; thesis values from "
@@ -797,6 +924,7 @@ def write_report(out: Path, plan: dict, rows: list[dict], experiment: str, missi
             cells.append(line)
         lines += _md_table(["estimator", "variants Spearman thesis", "here", "variants NSE thesis", "here",
                             "removals Spearman thesis", "here", "removals NSE thesis", "here"], cells)
+    lines += ["", "## Against the issue's targets", ""] + target_lines(rows, mission, experiment)
     lines += ["", "## Comparison with the thesis", ""] + thesis_comparison(rows, mission, experiment)
     if mission != "foraging":
         lines.append("- The thesis's numbers are for foraging elites in ARGoS; this mission's bases are the project's "

@@ -28,12 +28,15 @@ from estimators._core import (
 )
 from estimators.metrics import (
     conformal_stretch,
+    denoised_means,
     interval_coverage,
     leave_one_group_out_coverage,
     mean_within_spearman,
     needed_stretch,
+    noise_ceiling_spearman,
     nse,
     p_k,
+    p_k_noise_ceiling,
     p_k_perfect,
     p_k_random,
     pearson,
@@ -70,4 +73,5 @@ def rank(name: str, behaviour: FSM | None, targets: Sequence[FSM | Variant], tra
 __all__ = ["estimate", "improvement", "Improvement", "rank", "list_estimators", "register_estimator",
            "Neighbourhood", "Prediction", "RunStats", "EstimatorError", "nse", "pearson", "spearman", "p_k",
            "p_k_random", "p_k_perfect", "mean_within_spearman", "interval_coverage", "needed_stretch",
-           "conformal_stretch", "leave_one_group_out_coverage"]
+           "conformal_stretch", "leave_one_group_out_coverage", "denoised_means",
+           "noise_ceiling_spearman", "p_k_noise_ceiling"]

@@ -202,3 +202,81 @@ def leave_one_group_out_coverage(measured: npt.ArrayLike, predicted: npt.ArrayLi
         with np.errstate(invalid="ignore"):
             widths += list(np.where(base > 0, c * base, 0.0))
     return float(np.mean(covered)), float(np.median(widths))
+
+
+# ---------------------------------------------------------------------------------------------
+# Noise ceilings: what a perfect predictor could show against measurements this noisy. A measured
+# mean over n runs is the truth plus noise, so even the true means rank the measured ones imperfectly;
+# a target such as "Spearman >= 0.85" is reachable only where this ceiling is above it.
+
+
+def denoised_means(measured: npt.ArrayLike, se: npt.ArrayLike) -> npt.NDArray[np.float64]:
+    """A method-of-moments guess at the true means behind noisy measured ones (one group of targets).
+
+    The measured means are shrunk towards their average until their spread is the measured one less
+    the noise's: var_true = var(J) - mean(se^2), floored at 0 (then every true mean is the average).
+    """
+    J, s = _interval_arrays(measured, se)
+    if J.size < 2:
+        return J.copy()
+    var = float(np.var(J, ddof=1))
+    true_var = max(0.0, var - float(np.mean(s**2)))
+    shrink = math.sqrt(true_var / var) if var > 0 else 0.0
+    return J.mean() + shrink * (J - J.mean())
+
+
+def _remeasured(true: np.ndarray, se: np.ndarray, draws: int, seed: int) -> np.ndarray:
+    """`draws` x targets: the true means measured again with the targets' standard errors (normal)."""
+    return true + se * np.random.default_rng(seed).standard_normal((draws, true.size))
+
+
+def noise_ceiling_spearman(measured: npt.ArrayLike, se: npt.ArrayLike, groups: npt.ArrayLike, draws: int = 2000,
+                           seed: int = 0, runs_factor: float = 1.0) -> tuple[float, int]:
+    """The within-group Spearman (averaged over groups) a predictor of the true means would expect here.
+
+    Per group (the targets of one base), the true means are `denoised_means` and the measurements
+    are drawn around them with the targets' standard errors; the ceiling is the mean Spearman of the
+    true means with those draws. A group whose true means come out all equal scores 0: no predictor
+    ranks pure noise. The groups are those `mean_within_spearman` can average (at least 2 targets,
+    measured values not all equal). `runs_factor`: the ceiling were every target measured on that many
+    times the runs (the draws' standard errors / sqrt(runs_factor)). Returns (ceiling, groups).
+    """
+    from scipy import stats
+
+    J, s = _interval_arrays(measured, se)
+    G = np.asarray(groups).ravel()
+    if G.size != J.size:
+        raise EstimatorError(f"{J.size} measured scores and {G.size} group labels")
+    values = []
+    for g in dict.fromkeys(G.tolist()):
+        j, e = J[G == g], np.nan_to_num(s[G == g], nan=0.0)
+        if j.size < 2 or not np.ptp(j) > 0:
+            continue
+        true = denoised_means(j, e)
+        if np.ptp(true) == 0:
+            values.append(0.0)
+            continue
+        ranks = stats.rankdata(_remeasured(true, e / math.sqrt(runs_factor), draws, seed), axis=1)
+        values.append(float(np.mean([np.corrcoef(r, stats.rankdata(true))[0, 1] for r in ranks])))
+    return (float(np.mean(values)), len(values)) if values else (math.nan, 0)
+
+
+def p_k_noise_ceiling(j_orig: float, measured: npt.ArrayLike, se: npt.ArrayLike, k: int, draws: int = 2000,
+                      seed: int = 0) -> tuple[float, float, float]:
+    """(random, oracle, perfect): the expected p_k of three rankings when the neighbourhood is measured again.
+
+    The true means are `denoised_means`; every draw measures them again with the targets' standard
+    errors. The oracle ranks by the true means; the perfect ranking by the draw itself, so its best
+    is the luckiest measurement (the max of noisy means overshoots the best true mean). The oracle's
+    share of the way from random to perfect is the most any estimator can expect on the p_k scale.
+    """
+    J, s = _interval_arrays(measured, se)
+    _check_pk(j_orig, J, k)
+    true = denoised_means(J, np.nan_to_num(s, nan=0.0))
+    again = _remeasured(true, np.nan_to_num(s, nan=0.0), draws, seed)
+    top = np.argsort(-true, kind="stable")[:k]
+    n = J.size
+    prob = np.array([math.comb(j - 1, k - 1) for j in range(1, n + 1)], dtype=np.float64) / math.comb(n, k)
+    random_best = np.sort(again, axis=1) @ prob
+    return tuple(float(np.mean((j_orig - best) / j_orig))
+                 for best in (random_best, again[:, top].max(axis=1), again.max(axis=1)))

@@ -8,7 +8,18 @@ import math
 import numpy as np
 import pytest
 
-from estimators import EstimatorError, nse, p_k, p_k_perfect, p_k_random, pearson, spearman
+from estimators import (
+    EstimatorError,
+    denoised_means,
+    noise_ceiling_spearman,
+    nse,
+    p_k,
+    p_k_noise_ceiling,
+    p_k_perfect,
+    p_k_random,
+    pearson,
+    spearman,
+)
 
 
 def test_nse():
@@ -75,3 +86,65 @@ def test_p_k_errors():
         p_k_random(J_ORIG, MEASURED, 6)
     with pytest.raises(EstimatorError, match="outside"):
         p_k_perfect(J_ORIG, MEASURED, 0)
+
+
+# Noise ceilings: two targets have closed forms. Measured means 0 and 2 with standard errors 1: the
+# measured variance 2 less the noise's 1 leaves a true variance of 1, so the true means are
+# 1 -+ sqrt(1/2) (difference sqrt 2); remeasured, their difference is normal with sd sqrt 2.
+TWO, TWO_SE = np.array([0.0, 2.0]), np.array([1.0, 1.0])
+TRUE_DIFF, DIFF_SD = math.sqrt(2.0), math.sqrt(2.0)
+
+
+def test_denoised_means_by_hand():
+    np.testing.assert_allclose(denoised_means(TWO, TWO_SE), [1 - math.sqrt(0.5), 1 + math.sqrt(0.5)])
+    np.testing.assert_allclose(denoised_means(TWO, [0.0, 0.0]), TWO)  # no noise: the measured means
+    np.testing.assert_allclose(denoised_means(TWO, [5.0, 5.0]), [1.0, 1.0])  # noise beyond the spread: all equal
+
+
+def test_noise_ceiling_spearman_two_targets_is_the_chance_of_keeping_their_order():
+    from scipy import stats
+
+    # two targets' Spearman is +1 when the remeasured order is the true one, -1 otherwise
+    expected = 2 * stats.norm.cdf(TRUE_DIFF / DIFF_SD) - 1  # 0.683
+    ceiling, groups = noise_ceiling_spearman(TWO, TWO_SE, ["a", "a"], draws=40_000)
+    assert groups == 1 and ceiling == pytest.approx(expected, abs=0.01)
+    # on 4 times the runs the remeasured difference has half the sd; the true means stay those of the measurement
+    more, _ = noise_ceiling_spearman(TWO, TWO_SE, ["a", "a"], draws=40_000, runs_factor=4)
+    assert more == pytest.approx(2 * stats.norm.cdf(2 * TRUE_DIFF / DIFF_SD) - 1, abs=0.01)  # 0.954
+
+
+def test_noise_ceiling_spearman_limits_and_groups():
+    J = np.array([1.0, 5.0, 3.0, 10.0, 20.0, 30.0])
+    g = ["a", "a", "a", "b", "b", "b"]
+    assert noise_ceiling_spearman(J, np.zeros(6), g) == (1.0, 2)  # exact measurements: a perfect ranking
+    assert noise_ceiling_spearman(J, np.full(6, 100.0), g) == (0.0, 2)  # pure noise: nothing to rank
+    mixed, n = noise_ceiling_spearman(J, [0, 0, 0, 100, 100, 100], g)
+    assert n == 2 and mixed == pytest.approx(0.5)  # the groups are averaged
+    # the groups mean_within_spearman leaves out: measured values all equal, or one target
+    undefined, n = noise_ceiling_spearman([1.0, 1.0, 2.0], [0.1] * 3, ["a", "a", "b"])
+    assert math.isnan(undefined) and n == 0
+    once = noise_ceiling_spearman(J, np.full(6, 1.0), g, seed=3)
+    assert once == noise_ceiling_spearman(J, np.full(6, 1.0), g, seed=3) and 0 < once[0] < 1  # seeded
+
+
+def test_p_k_noise_ceiling_two_targets_by_hand():
+    from scipy import stats
+
+    j0 = 1.0
+    low, high = denoised_means(TWO, TWO_SE)
+    random, oracle, perfect = p_k_noise_ceiling(j0, TWO, TWO_SE, 1, draws=100_000)
+    assert random == pytest.approx((j0 - (low + high) / 2) / j0, abs=0.01)  # either target, half the time
+    assert oracle == pytest.approx((j0 - high) / j0, abs=0.01)  # always the truly better one
+    a = TRUE_DIFF / DIFF_SD  # E max of two normals (Clark 1961)
+    e_max = high * stats.norm.cdf(a) + low * stats.norm.cdf(-a) + DIFF_SD * stats.norm.pdf(a)
+    assert perfect == pytest.approx((j0 - e_max) / j0, abs=0.01)  # the luckiest draw: beyond the truth
+    assert perfect < oracle < random
+
+
+def test_p_k_noise_ceiling_without_noise_is_the_measured_rankings():
+    for k in range(1, 5):
+        random, oracle, perfect = p_k_noise_ceiling(J_ORIG, MEASURED, np.zeros(5), k, draws=10)
+        assert random == pytest.approx(p_k_random(J_ORIG, MEASURED, k))
+        assert oracle == perfect == pytest.approx(p_k_perfect(J_ORIG, MEASURED, k))
+    with pytest.raises(EstimatorError, match="outside 1..5"):
+        p_k_noise_ceiling(J_ORIG, MEASURED, np.zeros(5), 6)

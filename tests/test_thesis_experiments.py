@@ -118,7 +118,8 @@ def _rows() -> list[dict]:
             ("b", 4.0, 5.0, 2.0, 4.0, 6.0, 0.1)]
     rows = []
     for base, j0, J, P, lo, hi, se in data:
-        row = {"base": base, "base_mean": j0, "kind": "neighbourhood", "measured_mean": J, "measured_se": se}
+        row = {"base": base, "base_mean": j0, "kind": "neighbourhood", "runs": 30, "measured_mean": J,
+               "measured_se": se}
         for e in te.ESTIMATORS:
             row.update({f"{e}_pred": P, f"{e}_low": lo, f"{e}_high": hi, f"{e}_ess": 1.0})
         rows.append(row)
@@ -141,6 +142,36 @@ def test_report_metrics_by_hand():
     assert te.coverage(rows, "dwis", widened=True) == pytest.approx(5 / 6)
     # NSE: (8-4)^2/8 = 2, (12-1)^2/12, (9-3)^2/9 = 4, (2-1)^2/2, (6-3)^2/6 = 1.5, (5-2)^2/5 = 1.8
     assert te.nse_median(rows, "dwis") == pytest.approx((1.8 + 2.0) / 2)
+
+
+def test_the_targets_section_says_when_the_noise_hides_what_a_target_asks():
+    rows = [{**r, "kind": kind} for r in _rows() for kind in ("params-mild", "removal")]
+    # dwis ranks base a backwards and base b right: within-base Spearman 0; standard errors of 0.5 and 0.1 against
+    # spreads of 2 and 4 leave a ceiling near 1 (0.99), so the estimators fall short, not the measurements
+    lines = te.target_lines(rows, "foraging", "prediction")
+    assert lines[0].startswith("- params-mild, within-base Spearman at least 0.85: best naive (0.00), dwis 0.00; "
+                               "ceiling 0.9") and lines[0].endswith("below the ceiling); the ceiling is above the "
+                                                                   "target, so the estimators fall short, not the "
+                                                                   "measurements.")
+    noisy = [{**r, "measured_se": 100.0} for r in rows]  # noise beyond every spread: ceiling 0 on any number of runs
+    assert te.target_lines(noisy, "shelter", "prediction")[0].endswith(
+        "ceiling 0.00; missed by 0.50 (0.00 below the ceiling); the ceiling is below the target too: with these "
+        "measurements not even the true means would be seen to meet it (not even at 1920 runs per target: on 2 of 2 "
+        "bases the targets' measured spread is within their noise, so the ceiling takes their true means as equal).")
+    # noise about the spread: the ceiling is below 0.85 on 30 runs, and the words say how many runs would reach it
+    close = [{**r, "measured_se": 1.5} for r in rows]
+    assert te.spearman_ceiling(close, "params-mild") < 0.85
+    runs = te.runs_to_reach(close, "params-mild", 0.85)
+    assert runs in (60, 120, 240, 480, 960, 1920)
+    assert te.spearman_ceiling(close, "params-mild", runs / 30) >= 0.85 > te.spearman_ceiling(close, "params-mild",
+                                                                                           runs / 60)
+    assert f"(the ceiling reaches 0.85 at {runs} runs per target)" in te.target_lines(close, "foraging",
+                                                                                      "prediction")[0]
+    neighbours = [{**r, "label": "vary_params: state 0"} for r in _rows()]
+    # p_3 of 3 neighbours takes them all: every ranking is the perfect one, no way from random to perfect to go
+    (coverage,) = te.target_lines(neighbours, "foraging", "local-search")
+    assert coverage.startswith("- Interval coverage 90%-97%, dwis, bootstrap (widened) -> calibrated by "
+                               "disagreement (leave one base out): params 83 -> ")
 
 
 def test_transition_targets_change_only_transitions():
@@ -225,8 +256,14 @@ def test_prediction_end_to_end(tiny):
         if name.endswith(".png"):
             assert (out / name).read_bytes()[:4] == b"\x89PNG"
     for heading in ("Ranking within a base: Spearman", "NSE medians", "Interval coverage", "Calibrated intervals",
-                    "Scaled by disagreement", "with the thesis"):
+                    "Scaled by disagreement", "with the thesis", "Against the issue's targets"):
         assert heading in text
+    # every target the issue sets for this mission's prediction report has a verdict beside its noise ceiling
+    targets = text[text.index("## Against the issue's targets"):text.index("## Comparison with the thesis")]
+    for kind in te.SPEARMAN_TARGETS["foraging"]:
+        assert f"- {kind}, within-base Spearman at least" in targets
+    assert targets.count("ceiling") >= 2 and "Interval coverage 90%-97%" in targets
+    assert "| signal/noise | ceiling |" in text
     assert "thesis_experiments.py --scale tiny" in text and "3 runs x 400 steps x 6 robots" in text
     assert "| params-mild |" in text and "| removal |" in text
     rrd = load_rrd(out / "report.rrd")  # one scatter per kind and estimator, one NSE bar per estimator
@@ -331,6 +368,7 @@ def test_local_search_end_to_end(tiny):
     text = report.read_text()
     assert "(p_k.png)" in text and (report.parent / "p_k.png").exists()
     assert "| random |" in text and "| perfect |" in text
+    assert "a ranking by the true means (the oracle)" in text and "- p_3(8) at least 50% of the way" in text
     # the calibrated intervals are per operator family: one row per family present, in both tables
     calibrated = text[text.index("## Calibrated intervals"):text.index("For scale")]
     families = {te.calibration_group(r) for r in rows}
