@@ -470,6 +470,7 @@ def targets(figure: dict[str, dict[str, tuple[list[int], np.ndarray]]],
                        f"{'met' if d[0] >= i[0] else 'missed'}; {_bands(d, i)}; "
                        f"{default} reaches irace's final median at {reach if reach else 'no checkpoint'} "
                        f"({'met' if reach and reach <= 1000 else 'missed'}: at most 1000)")
+        out += _shifts_over_irace(figure, default)
         fe = "foraging-elite"
         d = final(fe, default)
         if d:
@@ -491,6 +492,20 @@ def targets(figure: dict[str, dict[str, tuple[list[int], np.ndarray]]],
                                f"{'met' if not worse else 'missed at ' + ', '.join(map(str, worse))}; "
                                + paired_worse(arms[default], arms[random_], seeds_of[scenario][default],
                                               seeds_of[scenario][random_]))
+    for random_ in ("random-cued", "random"):  # is the gain over irace the loop's, whatever its order?
+        out += _shifts_over_irace(figure, random_)
+    return out
+
+
+def _shifts_over_irace(figure: dict[str, dict[str, tuple[list[int], np.ndarray]]], arm: str) -> list[str]:
+    """`_shift` of `arm` over irace at the middle and the end of each random-start scenario: irace shares no seeds
+    with the loop, so the interval is unpaired."""
+    out = []
+    for scenario, arms in figure.items():
+        if arm in arms and "irace" in arms and scenario.endswith("-random"):
+            points = arms[arm][0]
+            out.append(f"- {scenario}: {arm} " + _shift(arms[arm], arms["irace"], "irace",
+                                                        [points[len(points) // 2 - 1], points[-1]]))
     return out
 
 
@@ -517,6 +532,50 @@ def paired_worse(a: tuple[list[int], np.ndarray], b: tuple[list[int], np.ndarray
     return (f"paired over {len(common)} seeds: below on {int(np.sum(diff[:, -1] < 0))} at the end "
             f"(one-sided Wilcoxon p = {ps[-1]:.2f}); worse at 5% at "
             f"{', '.join(worse) if worse else 'no checkpoint'}")
+
+
+def mann_whitney_critical(n: int, m: int, level: float = 0.95) -> int | None:
+    """The largest u with P(U <= u) <= (1 - level) / 2 under the null, U the Mann-Whitney count of two samples of
+    sizes n and m (exact: the number of orderings with each count, by the usual recurrence); None if even
+    U = 0 is likelier than that (too few searches for an interval at this level)."""
+    counts = {(0, 0): [1]}  # (n, m) -> number of orderings with U = 0, 1, ..., n m
+
+    def table(a: int, b: int) -> list[int]:
+        if (a, b) not in counts:
+            if a == 0 or b == 0:
+                counts[(a, b)] = [1]
+            else:  # the largest of the a + b values is from sample one (adds b to U) or from sample two
+                one, two = table(a - 1, b), table(a, b - 1)
+                counts[(a, b)] = [(one[u - b] if 0 <= u - b < len(one) else 0) + (two[u] if u < len(two) else 0)
+                                  for u in range(a * b + 1)]
+        return counts[(a, b)]
+
+    dist = np.cumsum(table(n, m)) / sum(table(n, m))
+    below = np.nonzero(dist <= (1 - level) / 2)[0]
+    return int(below[-1]) if below.size else None
+
+
+def shift_interval(a: np.ndarray, b: np.ndarray, level: float = 0.95) -> tuple[float, float, float]:
+    """(Hodges-Lehmann shift of a over b, and its exact Mann-Whitney interval at `level`): for arms whose searches
+    share no seeds (irace's), the unpaired counterpart of `paired_worse`. (nan, -inf, inf) with too few searches."""
+    a, b = a[~np.isnan(a)], b[~np.isnan(b)]
+    diffs = np.sort(np.subtract.outer(a, b).ravel())
+    c = mann_whitney_critical(a.size, b.size, level) if a.size and b.size else None
+    if c is None:
+        return (float(np.median(diffs)) if diffs.size else np.nan), -np.inf, np.inf
+    return float(np.median(diffs)), float(diffs[c]), float(diffs[diffs.size - 1 - c])
+
+
+def _shift(a: tuple[list[int], np.ndarray], b: tuple[list[int], np.ndarray], name: str, points: list[int]) -> str:
+    """Arm a's shift over arm b (unpaired) at the given checkpoints, in words."""
+    cells = []
+    for p in points:
+        j = a[0].index(p)
+        hl, low, high = shift_interval(a[1][:, j], b[1][:, j])
+        call = "above" if low > 0 else "below" if high < 0 else "not apart"
+        digits = 3 if np.nanmax(np.abs(a[1])) < 10 else 1
+        cells.append(f"at {p} {hl:+.{digits}f} [{low:+.{digits}f}, {high:+.{digits}f}] ({call})")
+    return f"shift over {name} (Hodges-Lehmann, exact 95% Mann-Whitney interval; unpaired): " + ", ".join(cells)
 
 
 def _bands(a: tuple[float, float, float, int], b: tuple[float, float, float, int]) -> str:

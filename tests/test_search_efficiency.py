@@ -110,3 +110,28 @@ def test_ranking_probe_rules_and_pick_value_on_a_hand_made_neighbourhood():
     assert pick_value([0, 1, 2], gains_a, gains_b) == -2.0
     assert pick_value([2], gains_a, gains_b) == 0.0
     assert pick_value([], gains_a, gains_b) == 0.0
+
+
+def test_mann_whitney_critical_values_are_the_tables():
+    import benchmarks.search_efficiency as se
+
+    # two-sided 5% critical values of U from the standard tables
+    assert se.mann_whitney_critical(10, 10) == 23
+    assert se.mann_whitney_critical(5, 5) == 2
+    assert se.mann_whitney_critical(5, 10) == 8
+    assert se.mann_whitney_critical(3, 3) is None  # P(U = 0) = 1/20 > 2.5 %: no interval
+
+
+def test_shift_interval_by_hand():
+    import benchmarks.search_efficiency as se
+
+    a, b = np.array([10.0, 11, 12, 13, 14]), np.array([0.0, 1, 2, 3, 4])
+    # pairwise differences 10 + (i - j), i, j in 0..4: 6 (once) ... 14 (once); median 10; with U critical 2
+    # the interval runs from the 3rd smallest difference (7) to the 3rd largest (13)
+    assert se.shift_interval(a, b) == (10.0, 7.0, 13.0)
+    assert se.shift_interval(b, a) == (-10.0, -13.0, -7.0)
+    hl, low, high = se.shift_interval(a[:3], b[:3])
+    assert hl == 10.0 and (low, high) == (-np.inf, np.inf)
+    points = [500, 1000]
+    words = se._shift((points, np.c_[b, a]), (points, np.c_[a, b]), "irace", points)
+    assert words.endswith("at 500 -10.0 [-13.0, -7.0] (below), at 1000 +10.0 [+7.0, +13.0] (above)")
