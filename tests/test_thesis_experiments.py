@@ -467,3 +467,14 @@ def test_the_best_ranking_says_when_it_rests_on_fewer_bases():
     table = {e: (float("nan"), 0) for e in ESTIMATORS} | {"wis": (0.29, 3), "dwis": (0.04, 8)}
     assert _best_ranking(table) == "wis (0.29, on 3 of 8 bases)"
     assert _best_ranking(table | {"dwis": (0.5, 8)}) == "dwis (0.50)"
+
+
+def test_the_split_half_check_by_hand():
+    from benchmarks.noise_ceiling_check import split_half
+
+    rng = np.random.default_rng(0)
+    exact = np.repeat([[1.0], [2.0], [3.0]], 30, axis=1)  # no noise: either half ranks the targets as the other
+    assert split_half(exact, rng) == (1.0, 1.0)
+    noise = rng.standard_normal((4, 30))  # one true mean: nothing to rank, in the runs or in the model
+    observed, model = split_half(noise, rng)
+    assert abs(model) < 0.35 and abs(observed) < 0.35
