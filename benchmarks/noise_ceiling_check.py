@@ -27,21 +27,12 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from estimators import denoised_means  # noqa: E402
+from estimators.metrics import spearman_rows  # noqa: E402
 from optimizer.search import RunStore  # noqa: E402
 from sim import derive_seeds  # noqa: E402
 
 SPLITS = 200  # random halvings of the seeds per base
 DRAWS = 2000  # the model's simulated pairs of half-measurements per base
-
-
-def _spearman_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Spearman of each row of `a` with the same row of `b` (rows of one base's targets); nan for ties."""
-    from scipy import stats
-
-    ra, rb = stats.rankdata(a, axis=1), stats.rankdata(b, axis=1)
-    ra, rb = ra - ra.mean(axis=1, keepdims=True), rb - rb.mean(axis=1, keepdims=True)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return (ra * rb).sum(axis=1) / np.sqrt((ra**2).sum(axis=1) * (rb**2).sum(axis=1))
 
 
 def split_half(scores: np.ndarray, rng: np.random.Generator) -> tuple[float, float]:
@@ -50,7 +41,7 @@ def split_half(scores: np.ndarray, rng: np.random.Generator) -> tuple[float, flo
     halves = np.array([rng.permutation(n_runs) for _ in range(SPLITS)])
     first = np.stack([scores[:, h[: n_runs // 2]].mean(axis=1) for h in halves])
     second = np.stack([scores[:, h[n_runs // 2:]].mean(axis=1) for h in halves])
-    rho = _spearman_rows(first, second)  # nan where a half ties every target (all scoring 0, say)
+    rho = spearman_rows(first, second)  # nan where a half ties every target (all scoring 0, say)
     observed = float(np.mean(rho[~np.isnan(rho)])) if not np.isnan(rho).all() else np.nan
     se = scores.std(axis=1, ddof=1) / np.sqrt(n_runs)
     true = denoised_means(scores.mean(axis=1), se)
@@ -59,7 +50,7 @@ def split_half(scores: np.ndarray, rng: np.random.Generator) -> tuple[float, flo
     half_se = se * np.sqrt(2)
     a = true + half_se * rng.standard_normal((DRAWS, true.size))
     b = true + half_se * rng.standard_normal((DRAWS, true.size))
-    return observed, float(np.nanmean(_spearman_rows(a, b)))
+    return observed, float(np.nanmean(spearman_rows(a, b)))
 
 
 def check(runs_dir: Path, results_dir: Path) -> list[str]:

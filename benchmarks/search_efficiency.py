@@ -538,7 +538,7 @@ def mann_whitney_critical(n: int, m: int, level: float = 0.95) -> int | None:
     """The largest u with P(U <= u) <= (1 - level) / 2 under the null, U the Mann-Whitney count of two samples of
     sizes n and m (exact: the number of orderings with each count, by the usual recurrence); None if even
     U = 0 is likelier than that (too few searches for an interval at this level)."""
-    counts = {(0, 0): [1]}  # (n, m) -> number of orderings with U = 0, 1, ..., n m
+    counts: dict[tuple[int, int], list[int]] = {}  # (n, m) -> number of orderings with U = 0, 1, ..., n m
 
     def table(a: int, b: int) -> list[int]:
         if (a, b) not in counts:

@@ -84,9 +84,12 @@ def p_k_random(j_orig: float, measured: npt.ArrayLike, k: int) -> float:
     """
     J = np.sort(np.asarray(measured, dtype=np.float64).ravel())
     _check_pk(j_orig, J, k)
-    n = J.size
-    prob = np.array([math.comb(j - 1, k - 1) for j in range(1, n + 1)], dtype=np.float64) / math.comb(n, k)
-    return float((j_orig - float(prob @ J)) / j_orig)
+    return float((j_orig - float(_random_top_k_weights(J.size, k) @ J)) / j_orig)
+
+
+def _random_top_k_weights(n: int, k: int) -> np.ndarray:
+    """P(the j-th smallest of n values is the maximum of a uniformly random k-subset) = C(j-1, k-1) / C(n, k)."""
+    return np.array([math.comb(j - 1, k - 1) for j in range(1, n + 1)], dtype=np.float64) / math.comb(n, k)
 
 
 def mean_within_spearman(measured: npt.ArrayLike, predicted: npt.ArrayLike, groups: npt.ArrayLike) -> tuple[float, int]:
@@ -241,8 +244,6 @@ def noise_ceiling_spearman(measured: npt.ArrayLike, se: npt.ArrayLike, groups: n
     measured values not all equal). `runs_factor`: the ceiling were every target measured on that many
     times the runs (the draws' standard errors / sqrt(runs_factor)). Returns (ceiling, groups).
     """
-    from scipy import stats
-
     J, s = _interval_arrays(measured, se)
     G = np.asarray(groups).ravel()
     if G.size != J.size:
@@ -256,9 +257,20 @@ def noise_ceiling_spearman(measured: npt.ArrayLike, se: npt.ArrayLike, groups: n
         if np.ptp(true) == 0:
             values.append(0.0)
             continue
-        ranks = stats.rankdata(_remeasured(true, e / math.sqrt(runs_factor), draws, seed), axis=1)
-        values.append(float(np.mean([np.corrcoef(r, stats.rankdata(true))[0, 1] for r in ranks])))
+        again = _remeasured(true, e / math.sqrt(runs_factor), draws, seed)
+        values.append(float(np.mean(spearman_rows(again, np.broadcast_to(true, again.shape)))))
     return (float(np.mean(values)), len(values)) if values else (math.nan, 0)
+
+
+def spearman_rows(a: npt.ArrayLike, b: npt.ArrayLike) -> npt.NDArray[np.float64]:
+    """Spearman of each row of `a` with the same row of `b`, vectorised (ties get mean ranks); nan where a row is
+    constant."""
+    from scipy import stats
+
+    ra, rb = stats.rankdata(a, axis=1), stats.rankdata(b, axis=1)
+    ra, rb = ra - ra.mean(axis=1, keepdims=True), rb - rb.mean(axis=1, keepdims=True)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return (ra * rb).sum(axis=1) / np.sqrt((ra**2).sum(axis=1) * (rb**2).sum(axis=1))
 
 
 def p_k_noise_ceiling(j_orig: float, measured: npt.ArrayLike, se: npt.ArrayLike, k: int, draws: int = 2000,
@@ -275,8 +287,6 @@ def p_k_noise_ceiling(j_orig: float, measured: npt.ArrayLike, se: npt.ArrayLike,
     true = denoised_means(J, np.nan_to_num(s, nan=0.0))
     again = _remeasured(true, np.nan_to_num(s, nan=0.0), draws, seed)
     top = np.argsort(-true, kind="stable")[:k]
-    n = J.size
-    prob = np.array([math.comb(j - 1, k - 1) for j in range(1, n + 1)], dtype=np.float64) / math.comb(n, k)
-    random_best = np.sort(again, axis=1) @ prob
+    random_best = np.sort(again, axis=1) @ _random_top_k_weights(J.size, k)
     return tuple(float(np.mean((j_orig - best) / j_orig))
                  for best in (random_best, again[:, top].max(axis=1), again.max(axis=1)))
