@@ -12,7 +12,8 @@ Every run goes through `optimizer.search.RunStore` in benchmarks/runs/thesis/<sc
 (traces for the bases, scores only for the targets): a killed experiment loses no completed run, and
 running it again continues. The bases and targets are built once (deterministic given --seed) and
 stored there (targets-<experiment>.json); `--report-only` rebuilds the report without simulating,
-and `--figures-only` redraws a committed report's figures from its results.csv alone.
+and `--from-csv` rebuilds a committed report from what it publishes (results.csv, plan.json,
+sessions.jsonl) alone, in a fresh checkout too.
 
     B=benchmarks/thesis_experiments.py
     .venv/bin/python $B --scale tiny --mission foraging --experiment prediction
@@ -56,6 +57,7 @@ from benchmarks.search_efficiency import SearchRecords, best_so_far  # noqa: E40
 from estimators import (  # noqa: E402
     conformal_stretch,
     denoised_means,
+    group_bootstrap_interval,
     interval_coverage,
     leave_one_group_out_coverage,
     mean_within_spearman,
@@ -66,6 +68,7 @@ from estimators import (  # noqa: E402
     p_k_noise_ceiling,
     p_k_perfect,
     p_k_random,
+    within_spearman,
 )
 from optimizer.experiments import PredictionResult, make_targets, prediction_experiment  # noqa: E402
 from optimizer.mutations import operator_of  # noqa: E402
@@ -359,6 +362,10 @@ def rows_of(plan: dict, results: list[PredictionResult], runs: int) -> list[dict
 
 
 def write_csv(rows: list[dict], path: Path) -> None:
+    """One row per target, numbers to 6 significant digits. The report is computed from this file as
+    read back, so anyone recomputing from it gets the report's numbers; predictions that agree to 6
+    digits are ties there (their differences are floating-point noise: targets the traces cannot
+    tell apart), which the ranking metrics break at random in expectation."""
     def cell(x):
         return f"{x:.6g}" if isinstance(x, float) else x
 
@@ -418,32 +425,59 @@ def calibrated(rows: list[dict], estimator: str, reference: str | None = None) -
     return cov, width, conformal_stretch(needed_stretch(*args, se, Z, spread), LEVEL)
 
 
-def p_k_table(rows: list[dict], ks: Sequence[int] = (1, 2, 3, 4)) -> dict[str, list[tuple[float, float, int]]]:
-    """Ranking (estimator, 'random', 'perfect') -> per k: (mean p_k over neighbourhoods, its standard error, count).
-
-    `rows` hold one neighbourhood per base (the local-search experiment)."""
-    per: dict[str, list[list[float]]] = {n: [[] for _ in ks] for n in (*ESTIMATORS, "random", "perfect")}
+def p_k_by_neighbourhood(rows: list[dict], ks: Sequence[int] = (1, 2, 3, 4)) -> list[dict[str, list[float]]]:
+    """One dict per neighbourhood (base, with J_orig > 0): ranking (estimator, 'random', 'perfect') -> p_k per k;
+    nan where k > N or the estimator predicts nothing there. `rows` hold one neighbourhood per base."""
+    out = []
     for base in dict.fromkeys(r["base"] for r in rows):
         sel = [r for r in rows if r["base"] == base]
         j0, J = sel[0]["base_mean"], _col(sel, "measured_mean")
         if not j0 > 0:
             continue
+        per = {n: [math.nan] * len(ks) for n in (*ESTIMATORS, "random", "perfect")}
         for i, k in enumerate(ks):
             if k > J.size:
                 continue
-            per["random"][i].append(p_k_random(j0, J, k))
-            per["perfect"][i].append(p_k_perfect(j0, J, k))
+            per["random"][i] = p_k_random(j0, J, k)
+            per["perfect"][i] = p_k_perfect(j0, J, k)
             for e in ESTIMATORS:
                 P = _col(sel, f"{e}_pred")
                 if not np.isnan(P).all():  # an undefined prediction ranks last
-                    per[e][i].append(p_k(j0, J, np.where(np.isnan(P), -np.inf, P), k))
-    return {n: [_mean_se(v) for v in vs] for n, vs in per.items()}
+                    per[e][i] = p_k(j0, J, np.where(np.isnan(P), -np.inf, P), k)
+        out.append(per)
+    return out
+
+
+def p_k_table(rows: list[dict], ks: Sequence[int] = (1, 2, 3, 4)) -> dict[str, list[tuple[float, float, int]]]:
+    """Ranking (estimator, 'random', 'perfect') -> per k: (mean p_k over neighbourhoods, its standard error, count)."""
+    per = p_k_by_neighbourhood(rows, ks)
+    return {n: [_mean_se([d[n][i] for d in per if not math.isnan(d[n][i])]) for i in range(len(ks))]
+            for n in (*ESTIMATORS, "random", "perfect")}
 
 
 def way_to_perfect(table: dict[str, list[tuple[float, float, int]]], estimator: str, k: int = 3) -> float:
     """(random - estimator) / (random - perfect) of the mean p_k: 0 a random ranking, 1 the perfect one."""
     rnd, best, est = (table[n][k - 1][0] for n in ("random", "perfect", estimator))
     return (rnd - est) / (rnd - best) if rnd != best else math.nan
+
+
+def _share_of_means(trios: np.ndarray) -> float:
+    rnd, best, est = trios.mean(axis=0)
+    return (rnd - est) / (rnd - best) if rnd != best else math.nan
+
+
+def way_interval(rows: list[dict], estimator: str, k: int = 3) -> tuple[float, float]:
+    """95% bootstrap interval of `way_to_perfect` over the neighbourhoods (what repeats independently)."""
+    trios = [[d[n][0] for n in ("random", "perfect", estimator)] for d in p_k_by_neighbourhood(rows, (k,))]
+    trios = [t for t in trios if not any(math.isnan(x) for x in t)]
+    return group_bootstrap_interval(trios, _share_of_means)
+
+
+def spearman_interval(rows: list[dict], kind: str, estimator: str) -> tuple[float, float]:
+    """95% bootstrap interval over bases of the mean within-base Spearman of `estimator` on `kind`."""
+    sel = [r for r in rows if r["kind"] == kind]
+    values = within_spearman(_col(sel, "measured_mean"), _col(sel, f"{estimator}_pred"), [r["base"] for r in sel])
+    return group_bootstrap_interval(list(values.values()))
 
 
 def spearman_ceiling(rows: list[dict], kind: str, runs_factor: float = 1.0) -> float:
@@ -619,6 +653,10 @@ def fmt(x: float | None, digits: int = 2) -> str:
     return f"{x:.{digits}f}" if abs(x) < 1000 else f"{x:.3g}"
 
 
+def _interval(interval: tuple[float, float], scale: float = 1, digits: int = 2) -> str:
+    return f"[{fmt(scale * interval[0], digits)}, {fmt(scale * interval[1], digits)}]"
+
+
 def _md_table(header: list[str], lines: list[list[str]]) -> list[str]:
     return ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)] + ["| " + " | ".join(x) + " |"
                                                                              for x in lines]
@@ -708,14 +746,21 @@ def thesis_comparison(rows: list[dict], mission: str, experiment: str) -> list[s
 
 
 def target_lines(rows: list[dict], mission: str, experiment: str) -> list[str]:
-    """Each of issue 10's targets this report measures: the best estimator, dwis, the noise ceiling, the verdict."""
-    def verdict(best: float, target: float, ceiling: float, unit: str = "", needed: str = "") -> str:
-        if best >= target:
-            return "met"
+    """Each of issue 10's targets this report measures: the best estimator and dwis with their 95% bootstrap
+    intervals over bases (neighbourhoods), the noise ceiling, the verdict."""
+    def verdict(best: float, interval: tuple[float, float], target: float, ceiling: float, over: str,
+                unit: str = "", needed: str = "") -> str:
         scale = 100 if unit else 1  # a share in points of %, or a correlation
+        digits = 0 if unit else 2
+        low, high = interval
+        ci = f"the 95% interval over the {over} {_interval(interval, scale, digits)}"
+        if best >= target:
+            return f"met ({ci})" if low >= target else f"met on these {over}, not resolved: {ci} reaches below it"
         side = "below" if ceiling >= best else "above"  # above: the estimator's luck on few targets
-        gap = (f"missed by {fmt(scale * (target - best), 0 if unit else 2)}{' points' if unit else ''} "
-               f"({fmt(scale * abs(ceiling - best), 0 if unit else 2)} {side} the ceiling)")
+        short = (f"{fmt(scale * (target - best), digits)}{' points' if unit else ''} short "
+                 f"({fmt(scale * abs(ceiling - best), digits)} {side} the ceiling)")
+        gap = (f"not resolved: {short}, but {ci} holds the target" if high >= target else
+               f"missed, {short}: {ci} lies below the target")
         if ceiling < target:
             return (f"{gap}; the ceiling is below the target too: with these measurements not even the true means "
                     f"would be seen to meet it{needed}")
@@ -739,9 +784,12 @@ def target_lines(rows: list[dict], mission: str, experiment: str) -> list[str]:
                           f" (not even at {int(rows[0]['runs']) * RUNS_FACTORS[-1]} runs per target: on {flat[0]} of "
                           f"{flat[1]} bases the targets' measured spread is within their noise, so the ceiling takes "
                           f"their true means as equal)")
-            out.append(f"- {kind}, within-base Spearman at least {fmt(target)}: best {_best_ranking(sp[kind])}, dwis "
-                       f"{fmt(values['dwis'])}; ceiling {fmt(ceiling)}; "
-                       + (verdict(defined[best], target, ceiling, needed=needed) if best else "undefined") + ".")
+            interval = spearman_interval(rows, kind, best) if best else (math.nan, math.nan)
+            out.append(f"- {kind}, within-base Spearman at least {fmt(target)}: best {_best_ranking(sp[kind])} "
+                       f"{_interval(interval)}, dwis {fmt(values['dwis'])} "
+                       f"{_interval(spearman_interval(rows, kind, 'dwis'))}; ceiling {fmt(ceiling)}; "
+                       + (verdict(defined[best], interval, target, ceiling, "bases", needed=needed) if best
+                          else "undefined") + ".")
     else:
         table = p_k_table(rows)
         ways = {e: way_to_perfect(table, e) for e in ESTIMATORS}
@@ -749,10 +797,13 @@ def target_lines(rows: list[dict], mission: str, experiment: str) -> list[str]:
         ceiling = p_k_ceiling(rows, 3)[3]
         if defined:
             best = max(defined, key=defined.get)
+            interval = way_interval(rows, best)
             out.append(f"- p_3({len(rows) // max(1, len({r['base'] for r in rows}))}) at least {P3_TARGET:.0%} of the "
-                       f"way from random to perfect: best {best} ({fmt(100 * defined[best], 0)} %), dwis "
-                       f"{fmt(100 * ways['dwis'], 0)} %; the oracle's ceiling {fmt(100 * ceiling, 0)} %; "
-                       + verdict(defined[best], P3_TARGET, ceiling, unit="%") + ".")
+                       f"way from random to perfect: best {best} ({fmt(100 * defined[best], 0)} % "
+                       f"{_interval(interval, 100, 0)}), dwis {fmt(100 * ways['dwis'], 0)} % "
+                       f"{_interval(way_interval(rows, 'dwis'), 100, 0)}; the oracle's ceiling "
+                       f"{fmt(100 * ceiling, 0)} %; "
+                       + verdict(defined[best], interval, P3_TARGET, ceiling, "neighbourhoods", unit="%") + ".")
     low, high = COVERAGE_TARGET
     groups = ([g for g in FAMILIES if any(calibration_group(r) == g for r in rows)] if experiment == "local-search"
               else kinds_of(rows))
@@ -924,7 +975,13 @@ def write_report(out: Path, plan: dict, rows: list[dict], experiment: str, missi
             cells.append(line)
         lines += _md_table(["estimator", "variants Spearman thesis", "here", "variants NSE thesis", "here",
                             "removals Spearman thesis", "here", "removals NSE thesis", "here"], cells)
-    lines += ["", "## Against the issue's targets", ""] + target_lines(rows, mission, experiment)
+    lines += ["", "## Against the issue's targets", "",
+              "In brackets: 95% percentile-bootstrap intervals over the "
+              + ("bases" if experiment == "prediction" else "neighbourhoods")
+              + ", which are what repeats independently here. A target is resolved when the best estimator's "
+              "interval lies on one side of it. The best is picked from "
+              f"{len(ESTIMATORS)} estimators on these same data, so its value and interval lean high; dwis is the "
+              "search's ranker, fixed before.", ""] + target_lines(rows, mission, experiment)
     lines += ["", "## Comparison with the thesis", ""] + thesis_comparison(rows, mission, experiment)
     if mission != "foraging":
         lines.append("- The thesis's numbers are for foraging elites in ARGoS; this mission's bases are the project's "
@@ -977,6 +1034,34 @@ def _nanmedian(x: np.ndarray) -> float:
 # Command line
 
 
+SESSIONS = "sessions.jsonl"  # beside a report: every session that built its runs, as the run directory logs them
+
+
+def publish(out: Path, plan: dict, rows: list[dict], experiment: str, mission: str, scale_name: str, command: str,
+            sessions: list[dict]) -> Path:
+    """Figures, report.md and report.rrd in `out`, from the rows (what results.csv holds)."""
+    names = figures(rows, out, experiment)
+    report = write_report(out, plan, rows, experiment, mission, scale_name, command, sessions, names)
+    write_recording(out / "report.rrd", rows, report.read_text(), experiment)
+    return report
+
+
+def report_from_csv(out: Path, experiment: str, mission: str, scale_name: str, command: str) -> Path:
+    """Rebuild a published report from what it publishes: results.csv, plan.json and sessions.jsonl."""
+    missing = [n for n in ("results.csv", "plan.json", SESSIONS) if not (out / n).exists()]
+    if missing:
+        raise PfsmError(f"{out} lacks {', '.join(missing)}: --from-csv rebuilds a report that a run published")
+    plan = json.loads((out / "plan.json").read_text())
+    asked = {"experiment": experiment, "mission": mission, "scale": asdict(SCALES[scale_name])}
+    if {k: plan["config"][k] for k in asked} != asked:
+        raise PfsmError(f"{out / 'plan.json'} is a {plan['config']['experiment']} experiment in "
+                        f"{plan['config']['mission']}, not {experiment} in {mission} at {scale_name} scale")
+    sessions = [json.loads(line) for line in (out / SESSIONS).read_text().splitlines() if line.strip()]
+    report = publish(out, plan, read_csv(out / "results.csv"), experiment, mission, scale_name, command, sessions)
+    print(f"report: {report}, rebuilt from {out / 'results.csv'} (no simulation)", file=sys.stderr)
+    return report
+
+
 def main(argv: Sequence[str] | None = None, simulate: Callable[[SimJob], Trace] | None = run_job) -> Path:
     argv = list(sys.argv[1:] if argv is None else argv)
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -989,8 +1074,9 @@ def main(argv: Sequence[str] | None = None, simulate: Callable[[SimJob], Trace] 
                                               "search; tiny: 2)")
     ap.add_argument("--report-only", action="store_true", help="rebuild the report from the stored runs; simulate "
                                                                "nothing")
-    ap.add_argument("--figures-only", action="store_true", help="redraw the report's figures from its results.csv "
-                                                                "(no run directory needed: a fresh checkout can)")
+    ap.add_argument("--from-csv", action="store_true", help="rebuild the report, its figures and recording from its "
+                                                            "committed results.csv, plan.json and sessions.jsonl "
+                                                            "(no run directory needed: a fresh checkout can)")
     ap.add_argument("--runs-dir", type=Path, default=ROOT / "benchmarks/runs/thesis",
                     help="runs go to RUNS_DIR/<scale>/<mission>/")
     ap.add_argument("--search-records", type=Path, default=SEARCH_RECORDS,
@@ -1004,11 +1090,9 @@ def main(argv: Sequence[str] | None = None, simulate: Callable[[SimJob], Trace] 
     suffix = "" if args.scale == "full" else f"-{args.scale}"
     out = args.out or ((ROOT / "docs/results" if args.scale == "full" else run_dir / "results")
                        / f"{args.experiment}-{args.mission}{suffix}")
-    if args.figures_only:
-        names = figures(read_csv(out / "results.csv"), out, args.experiment)
-        print(f"redrew {', '.join(names)} in {out}", file=sys.stderr)
-        return out / "report.md"
     command = shlex.join([".venv/bin/python", "benchmarks/thesis_experiments.py", *argv])
+    if args.from_csv:
+        return report_from_csv(out, args.experiment, args.mission, args.scale, command)
     plan, results, session = run_experiment(args.experiment, args.mission, scale, run_dir, workers=args.workers,
                                             seed=args.seed, simulate=None if args.report_only else simulate,
                                             max_bases=args.bases, search_records=args.search_records,
@@ -1021,16 +1105,19 @@ def main(argv: Sequence[str] | None = None, simulate: Callable[[SimJob], Trace] 
         fh.write(json.dumps(session) + "\n")
     sessions = [json.loads(line) for line in log.read_text().splitlines() if line.strip()]
     out.mkdir(parents=True, exist_ok=True)
-    rows = rows_of(plan, results, scale.runs)
-    write_csv(rows, out / "results.csv")
+    write_csv(rows_of(plan, results, scale.runs), out / "results.csv")
+    rows = read_csv(out / "results.csv")  # the report uses what it publishes: --from-csv rebuilds it exactly
     (out / "plan.json").write_text(json.dumps(plan, indent=1) + "\n")  # bases and targets: the report is repeatable
-    names = figures(rows, out, args.experiment)
-    report = write_report(out, plan, rows, args.experiment, args.mission, args.scale, command, sessions, names)
-    write_recording(out / "report.rrd", rows, report.read_text(), args.experiment)
+    (out / SESSIONS).write_text("".join(json.dumps(x) + "\n" for x in sessions))  # the machine time, with them
+    report = publish(out, plan, rows, args.experiment, args.mission, args.scale, command, sessions)
     print(f"report: {report} ({len(rows)} targets over {len(plan['bases'])} bases; this session simulated "
           f"{session['simulated']} runs in {session['wall_s']:.0f} s)", file=sys.stderr)
     return report
 
 
 if __name__ == "__main__":
-    main()
+    try:
+        main()
+    except PfsmError as err:  # bad input: one line, exit code 2 (as the CLI)
+        print(f"error: {err}", file=sys.stderr)
+        sys.exit(2)

@@ -29,6 +29,7 @@ from estimators._core import (
 from estimators.metrics import (
     conformal_stretch,
     denoised_means,
+    group_bootstrap_interval,
     interval_coverage,
     leave_one_group_out_coverage,
     mean_within_spearman,
@@ -41,6 +42,7 @@ from estimators.metrics import (
     p_k_random,
     pearson,
     spearman,
+    within_spearman,
 )
 from sim.fsm import FSM, Variant
 from sim.trace import TraceSet
@@ -72,6 +74,7 @@ def rank(name: str, behaviour: FSM | None, targets: Sequence[FSM | Variant], tra
 
 __all__ = ["estimate", "improvement", "Improvement", "rank", "list_estimators", "register_estimator",
            "Neighbourhood", "Prediction", "RunStats", "EstimatorError", "nse", "pearson", "spearman", "p_k",
-           "p_k_random", "p_k_perfect", "mean_within_spearman", "interval_coverage", "needed_stretch",
+           "p_k_random", "p_k_perfect", "mean_within_spearman", "within_spearman", "group_bootstrap_interval",
+           "interval_coverage", "needed_stretch",
            "conformal_stretch", "leave_one_group_out_coverage", "denoised_means",
            "noise_ceiling_spearman", "p_k_noise_ceiling"]

@@ -59,14 +59,31 @@ def _check_pk(j_orig: float, measured: np.ndarray, k: int) -> None:
 
 def p_k(j_orig: float, measured: npt.ArrayLike, predicted: npt.ArrayLike, k: int) -> float:
     """(J_orig - max of J over the k targets ranked best by prediction) / J_orig; lower is better,
-    negative = an improvement was found. Ties in the predictions keep the targets' order."""
+    negative = an improvement was found.
+
+    Equal predictions are ties, broken at random in expectation: where the top k ends inside a group
+    of g tied targets, r of them taken uniformly, the expected maximum (as `p_k_random` within the
+    group). A ranking that cannot tell targets apart (all predictions equal) scores as a random one,
+    and no order of the targets leaks into the metric.
+    """
     J = np.asarray(measured, dtype=np.float64).ravel()
     P = np.asarray(predicted, dtype=np.float64).ravel()
     if J.size != P.size:
         raise EstimatorError(f"{J.size} measured scores but {P.size} predictions")
     _check_pk(j_orig, J, k)
-    top = np.argsort(-P, kind="stable")[:k]
-    return float((j_orig - J[top].max()) / j_orig)
+    values, group = np.unique(-P, return_inverse=True)  # group 0: the highest prediction
+    best, taken = -np.inf, 0
+    for g in range(values.size):
+        tied = np.sort(J[group == g])
+        if taken + tied.size <= k:
+            best, taken = max(best, float(tied[-1])), taken + tied.size
+            if taken == k:
+                break
+            continue
+        weights = _random_top_k_weights(tied.size, k - taken)  # the partial group: a random subset of it
+        best = float(weights @ np.maximum(tied, best))
+        break
+    return float((j_orig - best) / j_orig)
 
 
 def p_k_perfect(j_orig: float, measured: npt.ArrayLike, k: int) -> float:
@@ -92,25 +109,51 @@ def _random_top_k_weights(n: int, k: int) -> np.ndarray:
     return np.array([math.comb(j - 1, k - 1) for j in range(1, n + 1)], dtype=np.float64) / math.comb(n, k)
 
 
-def mean_within_spearman(measured: npt.ArrayLike, predicted: npt.ArrayLike, groups: npt.ArrayLike) -> tuple[float, int]:
-    """Spearman correlation within each group (the targets of one base), averaged over groups.
+def within_spearman(measured: npt.ArrayLike, predicted: npt.ArrayLike, groups: npt.ArrayLike) -> dict:
+    """Spearman correlation within each group (the targets of one base): group -> correlation.
 
-    Returns (mean, number of groups averaged). A group with fewer than 2 targets, a non-finite
-    prediction, or measured or predicted values all equal (Spearman undefined) is left out; (nan, 0)
-    if none is left.
+    A group with fewer than 2 targets, a non-finite prediction, or measured or predicted values all
+    equal (Spearman undefined) is left out.
     """
     J = np.asarray(measured, dtype=np.float64).ravel()
     P = np.asarray(predicted, dtype=np.float64).ravel()
     G = np.asarray(groups).ravel()
     if not J.size == P.size == G.size:
         raise EstimatorError(f"{J.size} measured scores, {P.size} predictions and {G.size} group labels")
-    values = []
+    values = {}
     for g in dict.fromkeys(G.tolist()):
         inside = G == g
         j, p = J[inside], P[inside]
         if j.size >= 2 and np.all(np.isfinite(p)) and np.ptp(j) > 0 and np.ptp(p) > 0:
-            values.append(spearman(j, p))
+            values[g] = spearman(j, p)
+    return values
+
+
+def mean_within_spearman(measured: npt.ArrayLike, predicted: npt.ArrayLike, groups: npt.ArrayLike) -> tuple[float, int]:
+    """`within_spearman` averaged over groups: (mean, number of groups averaged); (nan, 0) if none is defined."""
+    values = list(within_spearman(measured, predicted, groups).values())
     return (float(np.mean(values)), len(values)) if values else (math.nan, 0)
+
+
+def group_bootstrap_interval(values: npt.ArrayLike, statistic=None, level: float = 0.95, draws: int = 4000,
+                             seed: int = 0) -> tuple[float, float]:
+    """Percentile bootstrap interval of `statistic` over independent groups (bases, neighbourhoods).
+
+    `values` holds one row per group (a 1-d array: one number per group); `statistic` maps an array of
+    resampled rows to a number, the mean of the first axis by default. The groups are what repeats
+    independently, so they are what is resampled; (nan, nan) with fewer than 2 groups.
+    """
+    x = np.asarray(values, dtype=np.float64)
+    if x.shape[0] < 2:
+        return math.nan, math.nan
+    stat = statistic or (lambda a: a.mean(axis=0))
+    idx = np.random.default_rng(seed).integers(0, x.shape[0], size=(draws, x.shape[0]))
+    boot = np.array([stat(x[i]) for i in idx], dtype=np.float64)
+    boot = boot[np.isfinite(boot)]
+    if not boot.size:
+        return math.nan, math.nan
+    tail = 100 * (1 - level) / 2
+    return float(np.percentile(boot, tail)), float(np.percentile(boot, 100 - tail))
 
 
 def interval_coverage(measured: npt.ArrayLike, low: npt.ArrayLike, high: npt.ArrayLike,

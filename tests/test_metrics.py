@@ -7,10 +7,13 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from estimators import (
     EstimatorError,
     denoised_means,
+    group_bootstrap_interval,
     noise_ceiling_spearman,
     nse,
     p_k,
@@ -19,6 +22,7 @@ from estimators import (
     p_k_random,
     pearson,
     spearman,
+    within_spearman,
 )
 
 
@@ -58,8 +62,31 @@ def test_p_k_by_hand():
     assert p_k(J_ORIG, MEASURED, PREDICTED, 4) == pytest.approx((40 - 50) / 40)
 
 
-def test_p_k_ties_keep_the_targets_order():
-    assert p_k(J_ORIG, [10.0, 60.0], [5.0, 5.0], 1) == pytest.approx((40 - 10) / 40)
+def test_p_k_breaks_ties_at_random_in_expectation():
+    # two tied targets for one place: either, with probability 1/2: (40 - (10 + 60) / 2) / 40, in either order
+    assert p_k(J_ORIG, [10.0, 60.0], [5.0, 5.0], 1) == pytest.approx((40 - 35) / 40)
+    assert p_k(J_ORIG, [60.0, 10.0], [5.0, 5.0], 1) == pytest.approx((40 - 35) / 40)
+    # all tied: the random ranking, at every k
+    for k in range(1, 6):
+        assert p_k(J_ORIG, MEASURED, np.ones(5), k) == pytest.approx(p_k_random(J_ORIG, MEASURED, k))
+    # 44 is ranked first alone; then two of the three tied (30, 50, 38) for the last place of k = 2: the max is
+    # 50 with probability 1/3, else 44: (40 - (50 + 2 * 44) / 3) / 40
+    assert p_k(J_ORIG, MEASURED, [3.0, 9.0, 3.0, 3.0, 1.0], 2) == pytest.approx((40 - 138 / 3) / 40)
+    # k = 4 takes the whole tied group: 50 is in it
+    assert p_k(J_ORIG, MEASURED, [3.0, 9.0, 3.0, 3.0, 1.0], 4) == pytest.approx((40 - 50) / 40)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.tuples(st.integers(0, 3), st.floats(1, 100)), min_size=1, max_size=6), st.integers(1, 6))
+def test_p_k_with_ties_is_the_mean_over_every_way_of_breaking_them(pairs, k):
+    predicted = np.array([float(p) for p, _ in pairs])
+    measured = np.array([j for _, j in pairs])
+    k = min(k, measured.size)
+    # break the ties by every order of the targets: a stable sort by prediction, then the best of the top k
+    orders = list(itertools.permutations(range(measured.size)))
+    brute = np.mean([(J_ORIG - measured[list(order)][np.argsort(-predicted[list(order)], kind="stable")[:k]].max())
+                     / J_ORIG for order in orders])
+    assert p_k(J_ORIG, measured, predicted, k) == pytest.approx(brute)
 
 
 def test_p_k_perfect():
@@ -148,3 +175,26 @@ def test_p_k_noise_ceiling_without_noise_is_the_measured_rankings():
         assert oracle == perfect == pytest.approx(p_k_perfect(J_ORIG, MEASURED, k))
     with pytest.raises(EstimatorError, match="outside 1..5"):
         p_k_noise_ceiling(J_ORIG, MEASURED, np.zeros(5), 6)
+
+
+def test_within_spearman_by_group():
+    # group a ranked backwards (-1), b right (1), c flat measurements (undefined, left out)
+    values = within_spearman([1, 2, 3, 1, 2, 5, 5], [3, 2, 1, 1, 2, 1, 2], list("aaabbcc"))
+    assert values == {"a": pytest.approx(-1.0), "b": pytest.approx(1.0)}
+
+
+def test_group_bootstrap_interval_by_hand():
+    # equal groups: no spread; one group: no interval
+    assert group_bootstrap_interval([0.4, 0.4, 0.4]) == (pytest.approx(0.4), pytest.approx(0.4))
+    assert all(math.isnan(x) for x in group_bootstrap_interval([0.4]))
+    # two groups -1 and 1: a resampled mean is -1 (1/4), 0 (1/2) or 1 (1/4): the 95% interval is [-1, 1]
+    assert group_bootstrap_interval([-1.0, 1.0]) == (-1.0, 1.0)
+    # and the 50% interval is [0, 0]
+    assert group_bootstrap_interval([-1.0, 1.0], level=0.5) == (0.0, 0.0)
+    # a statistic of several columns: the ratio of the column means, resampling whole rows
+    rows = [[1.0, 2.0], [3.0, 6.0], [2.0, 4.0]]
+    assert group_bootstrap_interval(rows, lambda a: a[:, 0].mean() / a[:, 1].mean()) == (0.5, 0.5)
+    # many groups: the interval holds the mean and shrinks as 1 / sqrt(groups)
+    x = np.random.default_rng(1).normal(size=400)
+    low, high = group_bootstrap_interval(x)
+    assert low < x.mean() < high and high - low == pytest.approx(2 * 1.96 * x.std() / 20, rel=0.1)

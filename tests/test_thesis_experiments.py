@@ -149,13 +149,22 @@ def test_the_targets_section_says_when_the_noise_hides_what_a_target_asks():
     # dwis ranks base a backwards and base b right: within-base Spearman 0; standard errors of 0.5 and 0.1 against
     # spreads of 2 and 4 leave a ceiling near 1 (0.99), so the estimators fall short, not the measurements
     lines = te.target_lines(rows, "foraging", "prediction")
-    assert lines[0].startswith("- params-mild, within-base Spearman at least 0.85: best naive (0.00), dwis 0.00; "
-                               "ceiling 0.9") and lines[0].endswith("below the ceiling); the ceiling is above the "
-                                                                   "target, so the estimators fall short, not the "
-                                                                   "measurements.")
+    # over two bases (rho -1 and 1) a resampled mean is -1, 0 or 1: the interval is [-1, 1], the target unresolved
+    assert lines[0] == ("- params-mild, within-base Spearman at least 0.85: best naive (0.00) [-1.00, 1.00], dwis "
+                        "0.00 [-1.00, 1.00]; ceiling 0.98; not resolved: 0.85 short (0.98 below the ceiling), but the "
+                        "95% interval over the bases [-1.00, 1.00] holds the target; the ceiling is above the target, "
+                        "so the estimators fall short, not the measurements.")
+    both_right = [{**r, "dwis_pred": r["measured_mean"]} for r in rows]
+    assert "best dwis (1.00) [1.00, 1.00]" in te.target_lines(both_right, "foraging", "prediction")[0]
+    assert te.target_lines(both_right, "foraging", "prediction")[0].endswith("met (the 95% interval over the bases "
+                                                                            "[1.00, 1.00]).")
+    both_wrong = [{**r, **{f"{e}_pred": -r["measured_mean"] for e in te.ESTIMATORS}} for r in rows]
+    assert ("missed, 1.85 short (1.98 below the ceiling): the 95% interval over the bases [-1.00, -1.00] lies below "
+            "the target") in te.target_lines(both_wrong, "foraging", "prediction")[0]
     noisy = [{**r, "measured_se": 100.0} for r in rows]  # noise beyond every spread: ceiling 0 on any number of runs
     assert te.target_lines(noisy, "shelter", "prediction")[0].endswith(
-        "ceiling 0.00; missed by 0.50 (0.00 below the ceiling); the ceiling is below the target too: with these "
+        "ceiling 0.00; not resolved: 0.50 short (0.00 below the ceiling), but the 95% interval over the bases "
+        "[-1.00, 1.00] holds the target; the ceiling is below the target too: with these "
         "measurements not even the true means would be seen to meet it (not even at 1920 runs per target: on 2 of 2 "
         "bases the targets' measured spread is within their noise, so the ceiling takes their true means as equal).")
     # noise about the spread: the ceiling is below 0.85 on 30 runs, and the words say how many runs would reach it
@@ -388,18 +397,30 @@ def test_local_search_end_to_end(tiny):
     assert np.allclose(points, [(_num(r["measured_mean"]), _num(r["dwis_pred"])) for r in rows], rtol=1e-4)
 
 
-def test_figures_are_redrawn_from_the_csv_alone(tiny, tmp_path):
+def test_a_report_is_rebuilt_from_what_it_publishes(tiny, tmp_path):
+    """results.csv, plan.json and sessions.jsonl rebuild report, figures and recording; no run directory."""
     tmp, report, _ = tiny
     out = tmp_path / "copy"
     shutil.copytree(report.parent, out)  # only the report folder: no run directory
     for png in out.glob("*.png"):
         png.unlink()
-    te.main(["--scale", "tiny", "--mission", "foraging", "--experiment", "prediction", "--out", str(out),
-             "--runs-dir", str(tmp_path / "none"), "--figures-only"], simulate=_refuse)
+    (out / "report.md").unlink()
+    argv = ["--scale", "tiny", "--mission", "foraging", "--experiment", "prediction", "--out", str(out),
+            "--runs-dir", str(tmp_path / "none")]
+    te.main([*argv, "--from-csv"], simulate=_refuse)
     assert sorted(p.name for p in out.glob("*.png")) == sorted(p.name for p in report.parent.glob("*.png"))
+    rebuilt, original = (p.read_text().splitlines() for p in (out / "report.md", report))
+    assert len(rebuilt) == len(original)
+    assert [i for i, (a, b) in enumerate(zip(rebuilt, original, strict=True)) if a != b] == [4]  # the command
+    assert rebuilt[4].endswith("--from-csv")
     rows = te.read_csv(out / "results.csv")
     assert rows[0]["kind"] in te.KINDS["prediction"] and isinstance(rows[0]["dwis_pred"], float)
     assert isinstance(rows[0]["base"], str)
+    with pytest.raises(PfsmError, match="not local-search in foraging"):
+        te.main([*argv[:4], "--experiment", "local-search", *argv[6:], "--from-csv"], simulate=_refuse)
+    (out / te.SESSIONS).unlink()
+    with pytest.raises(PfsmError, match="lacks sessions.jsonl"):
+        te.main([*argv, "--from-csv"], simulate=_refuse)
 
 
 def test_an_elite_outside_the_design_space_gets_every_kind_of_target():

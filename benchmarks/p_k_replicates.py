@@ -1,0 +1,126 @@
+"""Replicated local-search analyses: p_3(30) over more neighbourhoods, and the best ranking chosen on
+one replicate and checked on the others (issue 10).
+
+A local-search report (`docs/results/local-search-<mission>/`) draws one neighbourhood of 30 per base.
+A replicate (`thesis_experiments.py ... --seed 1 --out docs/results/local-search-<mission>-seed1`) draws
+fresh neighbourhoods of the same bases and measures everything again on fresh seeds. This script reads
+the replicates' results.csv (no simulation) and reports, for every estimator, p_3(30)'s share of the
+way from the random ranking to the perfect one, per replicate and pooled, with 95% bootstrap intervals
+over the neighbourhoods. The best of 13 estimators on the same data leans high, so the honest test of
+"the best" is the held-out one: picked on the first replicate, measured on the others.
+
+    .venv/bin/python benchmarks/p_k_replicates.py --mission foraging
+
+Writes benchmarks/results/p_k_replicates_<mission>.txt.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import math
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from benchmarks import thesis_experiments as te  # noqa: E402
+from sim.errors import PfsmError  # noqa: E402
+
+K = 3
+
+
+def replicate_dirs(mission: str) -> list[Path]:
+    """The committed local-search report of `mission` and its replicates (-seed1, -seed2, ...), in order."""
+    first = ROOT / "docs/results" / f"local-search-{mission}"
+    more = sorted(first.parent.glob(f"{first.name}-seed*"), key=lambda p: int(p.name.rsplit("seed", 1)[1]))
+    return [first, *more]
+
+
+def load(dirs: list[Path]) -> list[list[dict]]:
+    """Each replicate's rows, the base labels made unique per replicate (a neighbourhood is a (base, replicate))."""
+    out = []
+    for i, d in enumerate(dirs):
+        path = d / "results.csv"
+        if not path.is_file():
+            raise PfsmError(f"{path} does not exist: run the local-search experiment into {d} first")
+        rows = te.read_csv(path)
+        if {r["kind"] for r in rows} != {"neighbourhood"}:
+            raise PfsmError(f"{path} is not a local-search experiment's results")
+        out.append([{**r, "base": f"{r['base']}@{i}"} for r in rows])
+    return out
+
+
+def share(rows: list[dict], estimator: str) -> tuple[float, tuple[float, float]]:
+    """p_3's share of the way from random to perfect, and its 95% bootstrap interval over neighbourhoods."""
+    return te.way_to_perfect(te.p_k_table(rows, (1, 2, 3)), estimator, K), te.way_interval(rows, estimator, K)
+
+
+def verdict(value: float, interval: tuple[float, float]) -> str:
+    low, high = interval
+    target = te.P3_TARGET
+    if value >= target:
+        return "met" if low >= target else "met on these neighbourhoods, not resolved (the interval reaches below)"
+    return "not resolved (the interval holds the target)" if high >= target else "missed (the interval lies below)"
+
+
+def cell(value: float, interval: tuple[float, float]) -> str:
+    return f"{te.fmt(100 * value, 0):>5} % {te._interval(interval, 100, 0):<11}"
+
+
+def report(mission: str, dirs: list[Path]) -> str:
+    replicates = load(dirs)
+    pooled = [r for rows in replicates for r in rows]
+    n = [len({r["base"] for r in rows}) for rows in replicates]
+    lines = [f"p_3(30) over replicated local-search analyses, {mission} ({datetime.date.today()}; "
+             f"benchmarks/p_k_replicates.py, from the committed results.csv, no simulation)", "",
+             "Replicates: " + "; ".join(f"{d.name} ({k} neighbourhoods)" for d, k in zip(dirs, n, strict=True)),
+             f"Cells: share of the way from the random ranking to the perfect one of the mean p_3, in %, with its "
+             f"95% percentile-bootstrap interval over neighbourhoods. Target: at least {te.P3_TARGET:.0%}.", ""]
+    header = f"{'estimator':<9} " + " ".join(f"{'replicate ' + str(i):<19}" for i in range(len(dirs))) + " pooled"
+    lines += [header, "-" * len(header)]
+    shares = {e: [share(rows, e) for rows in replicates] for e in te.ESTIMATORS}
+    pooled_shares = {e: share(pooled, e) for e in te.ESTIMATORS}
+    for e in te.ESTIMATORS:
+        lines.append(f"{e:<9} " + " ".join(f"{cell(*s):<19}" for s in shares[e]) + " " + cell(*pooled_shares[e]))
+    table = te.p_k_table(pooled, (1, 2, K))
+    random_p3, way = table["random"][K - 1][0], te.p_k_ceiling(pooled, K)[3]
+    lines += ["", f"Pooled over {sum(n)} neighbourhoods: mean p_3 of the random ranking {random_p3:.3f}, "
+              f"of the perfect one {table['perfect'][K - 1][0]:.3f}; an oracle of the true means, measured with the "
+              f"targets' noise (`estimators.p_k_noise_ceiling`), goes {100 * way:.0f} % of the way."]
+    dwis = pooled_shares["dwis"]
+    lines.append(f"- dwis, the search's ranker (fixed before these data), pooled: {cell(*dwis).strip()}: "
+                 f"{verdict(*dwis)}.")
+    if len(replicates) > 1:
+        first = {e: s[0][0] for e, s in shares.items() if not math.isnan(s[0][0])}
+        chosen = max(first, key=first.get)
+        rest = [r for rows in replicates[1:] for r in rows]
+        held = share(rest, chosen)
+        lines.append(f"- Held out: {chosen}, the best on replicate 0 ({100 * first[chosen]:.0f} %), on the other "
+                     f"replicates' {sum(n[1:])} neighbourhoods: {cell(*held).strip()}: {verdict(*held)}.")
+    defined = {e: s for e, s in pooled_shares.items() if not math.isnan(s[0])}
+    best = max(defined, key=lambda e: defined[e][0])
+    lines.append(f"- Best pooled (picked from {len(te.ESTIMATORS)} on these data, so it leans high): {best} "
+                 f"{cell(*defined[best]).strip()}: {verdict(*defined[best])}.")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> Path:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--mission", choices=te.MISSIONS, required=True)
+    ap.add_argument("--out", type=Path, help="default: benchmarks/results/p_k_replicates_<mission>.txt")
+    args = ap.parse_args(argv)
+    out = args.out or ROOT / "benchmarks/results" / f"p_k_replicates_{args.mission}.txt"
+    text = report(args.mission, replicate_dirs(args.mission))
+    out.write_text(text)
+    print(text, end="")
+    return out
+
+
+if __name__ == "__main__":
+    try:
+        main()
+    except PfsmError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        sys.exit(2)

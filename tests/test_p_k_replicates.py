@@ -1,0 +1,48 @@
+"""benchmarks/p_k_replicates.py on the committed foraging local-search results (no simulation)."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import pytest
+
+from benchmarks import p_k_replicates as pkr
+from benchmarks import thesis_experiments as te
+from sim.errors import PfsmError
+
+COMMITTED = Path(__file__).resolve().parent.parent / "docs/results/local-search-foraging"
+
+
+def test_a_duplicated_replicate_pools_to_the_same_shares_and_is_held_out_exactly(tmp_path):
+    first, second = tmp_path / "local-search-foraging", tmp_path / "local-search-foraging-seed1"
+    for d in (first, second):
+        d.mkdir()
+        shutil.copy(COMMITTED / "results.csv", d / "results.csv")
+    rows = te.read_csv(COMMITTED / "results.csv")
+    shares = {e: te.way_to_perfect(te.p_k_table(rows), e) for e in te.ESTIMATORS}
+    best = max((e for e in shares if shares[e] == shares[e]), key=shares.get)
+
+    text = pkr.report("foraging", [first, second])
+
+    # the same 10 neighbourhoods twice: every pooled mean share is the replicate's, and the estimator
+    # picked on replicate 0 scores on replicate 1 exactly what it scored there
+    for e in ("dwis", "pdis", "naive"):
+        line = next(ln for ln in text.splitlines() if ln.startswith(f"{e} "))
+        assert line.count(f"{round(100 * shares[e]):>5} %") == 3
+    assert f"Held out: {best}, the best on replicate 0 ({100 * shares[best]:.0f} %)" in text
+    assert f"neighbourhoods: {100 * shares[best]:.0f} % [" in text
+    assert "Pooled over 20 neighbourhoods" in text
+
+
+def test_a_missing_replicate_is_a_precise_error(tmp_path):
+    with pytest.raises(PfsmError, match="results.csv does not exist"):
+        pkr.report("foraging", [COMMITTED, tmp_path / "local-search-foraging-seed1"])
+
+
+def test_replicates_are_found_in_seed_order(tmp_path, monkeypatch):
+    monkeypatch.setattr(pkr, "ROOT", tmp_path)
+    for name in ("local-search-shelter", "local-search-shelter-seed10", "local-search-shelter-seed2"):
+        (tmp_path / "docs/results" / name).mkdir(parents=True)
+    assert [d.name for d in pkr.replicate_dirs("shelter")] == [
+        "local-search-shelter", "local-search-shelter-seed2", "local-search-shelter-seed10"]
