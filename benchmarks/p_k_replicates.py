@@ -84,11 +84,18 @@ def report(mission: str, dirs: list[Path]) -> str:
     pooled_shares = {e: share(pooled, e) for e in te.ESTIMATORS}
     for e in te.ESTIMATORS:
         lines.append(f"{e:<9} " + " ".join(f"{cell(*s):<19}" for s in shares[e]) + " " + cell(*pooled_shares[e]))
+    visible = [share(rows, "visible") for rows in replicates]
+    lines.append(f"{'visible':<9} " + " ".join(f"{cell(*s):<19}" for s in visible) + " "
+                 + cell(*share(pooled, "visible")) + "  (the IS-visible oracle, not an estimator)")
     table = te.p_k_table(pooled, (1, 2, K))
     random_p3, way = table["random"][K - 1][0], te.p_k_ceiling(pooled, K)[3]
+    hidden = te.best_invisible(pooled)
     lines += ["", f"Pooled over {sum(n)} neighbourhoods: mean p_3 of the random ranking {random_p3:.3f}, "
               f"of the perfect one {table['perfect'][K - 1][0]:.3f}; an oracle of the true means, measured with the "
-              f"targets' noise (`estimators.p_k_noise_ceiling`), goes {100 * way:.0f} % of the way."]
+              f"targets' noise (`estimators.p_k_noise_ceiling`), goes {100 * way:.0f} % of the way. The IS-visible "
+              f"oracle ranks the targets importance sampling sees by their measured means and the others at the "
+              f"base's mean (it knows the measured means, as the perfect ranking does); the best neighbour is "
+              f"invisible in {hidden[0]} of {hidden[1]} neighbourhoods."]
     dwis = pooled_shares["dwis"]
     lines.append(f"- dwis, the search's ranker (fixed before these data), pooled: {cell(*dwis).strip()}: "
                  f"{verdict(*dwis)}.")

@@ -425,20 +425,36 @@ def calibrated(rows: list[dict], estimator: str, reference: str | None = None) -
     return cov, width, conformal_stretch(needed_stretch(*args, se, Z, spread), LEVEL)
 
 
+REFERENCE_RANKINGS = ("random", "visible", "perfect")  # the rankings p_k sets the estimators against
+
+
+def invisible_to_is(rows: list[dict]) -> np.ndarray:
+    """Targets importance sampling cannot see: dwis predicts the base's mean (to the CSV's 6 digits), as every
+    weight is 1 when the base's runs never reach what the target changes."""
+    P = _col(rows, "dwis_pred")
+    return np.isnan(P) | np.isclose(P, _col(rows, "base_mean"), rtol=1e-6, atol=0)
+
+
 def p_k_by_neighbourhood(rows: list[dict], ks: Sequence[int] = (1, 2, 3, 4)) -> list[dict[str, list[float]]]:
-    """One dict per neighbourhood (base, with J_orig > 0): ranking (estimator, 'random', 'perfect') -> p_k per k;
-    nan where k > N or the estimator predicts nothing there. `rows` hold one neighbourhood per base."""
+    """One dict per neighbourhood (base, with J_orig > 0): ranking (an estimator or REFERENCE_RANKINGS) -> p_k
+    per k; nan where k > N or the estimator predicts nothing there. `rows` hold one neighbourhood per base.
+
+    'visible' is the perfect ranking of what importance sampling sees: the measured means of the targets it
+    can see, the base's mean for the others (`invisible_to_is`), so the most any reweighting of the base's
+    runs can find."""
     out = []
     for base in dict.fromkeys(r["base"] for r in rows):
         sel = [r for r in rows if r["base"] == base]
         j0, J = sel[0]["base_mean"], _col(sel, "measured_mean")
         if not j0 > 0:
             continue
-        per = {n: [math.nan] * len(ks) for n in (*ESTIMATORS, "random", "perfect")}
+        per = {n: [math.nan] * len(ks) for n in (*ESTIMATORS, *REFERENCE_RANKINGS)}
+        seen = np.where(invisible_to_is(sel), j0, J)
         for i, k in enumerate(ks):
             if k > J.size:
                 continue
             per["random"][i] = p_k_random(j0, J, k)
+            per["visible"][i] = p_k(j0, J, seen, k)
             per["perfect"][i] = p_k_perfect(j0, J, k)
             for e in ESTIMATORS:
                 P = _col(sel, f"{e}_pred")
@@ -449,10 +465,11 @@ def p_k_by_neighbourhood(rows: list[dict], ks: Sequence[int] = (1, 2, 3, 4)) -> 
 
 
 def p_k_table(rows: list[dict], ks: Sequence[int] = (1, 2, 3, 4)) -> dict[str, list[tuple[float, float, int]]]:
-    """Ranking (estimator, 'random', 'perfect') -> per k: (mean p_k over neighbourhoods, its standard error, count)."""
+    """Ranking (an estimator or REFERENCE_RANKINGS) -> per k: (mean p_k over neighbourhoods, its standard error,
+    count)."""
     per = p_k_by_neighbourhood(rows, ks)
     return {n: [_mean_se([d[n][i] for d in per if not math.isnan(d[n][i])]) for i in range(len(ks))]
-            for n in (*ESTIMATORS, "random", "perfect")}
+            for n in (*ESTIMATORS, *REFERENCE_RANKINGS)}
 
 
 def way_to_perfect(table: dict[str, list[tuple[float, float, int]]], estimator: str, k: int = 3) -> float:
@@ -507,6 +524,29 @@ def runs_to_reach(rows: list[dict], kind: str, target: float) -> int | None:
     `target`; None if not even 64 times the runs would."""
     runs = int(rows[0]["runs"])
     return next((runs * f for f in RUNS_FACTORS if spearman_ceiling(rows, kind, f) >= target), None)
+
+
+def best_invisible(rows: list[dict]) -> tuple[int, int]:
+    """(neighbourhoods whose best measured target is invisible to importance sampling, neighbourhoods)."""
+    hidden = total = 0
+    for base in dict.fromkeys(r["base"] for r in rows):
+        sel = [r for r in rows if r["base"] == base]
+        if sel[0]["base_mean"] > 0:
+            total += 1
+            hidden += bool(invisible_to_is(sel)[np.argmax(_col(sel, "measured_mean"))])
+    return hidden, total
+
+
+def visible_sentence(rows: list[dict], k: int = 3) -> str:
+    """The IS-visible oracle's share at k, with its interval, and how often the best neighbour is invisible."""
+    way = way_to_perfect(p_k_table(rows, tuple(range(1, k + 1))), "visible", k)
+    hidden, total = best_invisible(rows)
+    return (f"The IS-visible oracle ranks the targets importance sampling can see (dwis's prediction differs from "
+            f"the base's mean) by their measured means and the others at the base's mean: the most any reweighting "
+            f"of the base's runs can find (it knows the measured means, as the perfect ranking does). "
+            f"At k = {k} it goes {fmt(100 * way, 0)} % "
+            f"{_interval(way_interval(rows, 'visible', k), 100, 0)} of the way from random to perfect; the best "
+            f"neighbour is invisible in {hidden} of {total} neighbourhoods.")
 
 
 def p_k_ceiling(rows: list[dict], k: int = 3) -> tuple[float, float, float, float]:
@@ -623,13 +663,15 @@ def figures(rows: list[dict], out: Path, experiment: str) -> list[str]:
         fig, ax = plt.subplots(figsize=(8, 5))
         for n, cells in table.items():
             mean, se = np.array([c[0] for c in cells]), np.array([c[1] for c in cells])
-            if n in ("random", "perfect"):
-                style = dict(color="k", ls="--" if n == "random" else ":", lw=2, marker="o", ms=3)
+            if n in REFERENCE_RANKINGS:
+                lines = {"random": "--", "visible": "-.", "perfect": ":"}
+                style = dict(color="0.5" if n == "visible" else "k", ls=lines[n], lw=2, marker="o", ms=3)
             else:  # 13 estimators: a colour of tab20 and a marker each, so that no two look alike
                 i = ESTIMATORS.index(n)
                 style = dict(color=plt.get_cmap("tab20")(i % 20), marker="os^Dv<>"[i % 7], ms=4, lw=1.2)
-            ax.errorbar(ks + (0 if n in ("random", "perfect") else 0.02 * (ESTIMATORS.index(n) - 5)), mean,
-                        yerr=np.nan_to_num(se), capsize=3, label=n, **style)
+            ax.errorbar(ks + (0 if n in REFERENCE_RANKINGS else 0.02 * (ESTIMATORS.index(n) - 5)), mean,
+                        yerr=np.nan_to_num(se), capsize=3, label="IS-visible oracle" if n == "visible" else n,
+                        **style)
         ax.set_xticks(ks)
         ax.set_xlabel("k (neighbours simulated, best predicted first)")
         ax.set_ylabel("p_k(N) = (J_orig - best J in top k) / J_orig  (lower is better)")
@@ -650,6 +692,8 @@ def figures(rows: list[dict], out: Path, experiment: str) -> list[str]:
 def fmt(x: float | None, digits: int = 2) -> str:
     if x is None or (isinstance(x, float) and math.isnan(x)):
         return "-"
+    if round(x, digits) == 0:
+        x = 0.0  # no "-0"
     return f"{x:.{digits}f}" if abs(x) < 1000 else f"{x:.3g}"
 
 
@@ -794,7 +838,7 @@ def target_lines(rows: list[dict], mission: str, experiment: str) -> list[str]:
         table = p_k_table(rows)
         ways = {e: way_to_perfect(table, e) for e in ESTIMATORS}
         defined = {e: v for e, v in ways.items() if not math.isnan(v)}
-        ceiling = p_k_ceiling(rows, 3)[3]
+        ceiling, visible = p_k_ceiling(rows, 3)[3], way_to_perfect(table, "visible")
         if defined:
             best = max(defined, key=defined.get)
             interval = way_interval(rows, best)
@@ -802,8 +846,10 @@ def target_lines(rows: list[dict], mission: str, experiment: str) -> list[str]:
                        f"way from random to perfect: best {best} ({fmt(100 * defined[best], 0)} % "
                        f"{_interval(interval, 100, 0)}), dwis {fmt(100 * ways['dwis'], 0)} % "
                        f"{_interval(way_interval(rows, 'dwis'), 100, 0)}; the oracle's ceiling "
-                       f"{fmt(100 * ceiling, 0)} %; "
-                       + verdict(defined[best], interval, P3_TARGET, ceiling, "neighbourhoods", unit="%") + ".")
+                       f"{fmt(100 * ceiling, 0)} %, the IS-visible oracle {fmt(100 * visible, 0)} %; "
+                       + verdict(defined[best], interval, P3_TARGET, ceiling, "neighbourhoods", unit="%")
+                       + ("; not even the IS-visible oracle reaches it: the targets importance sampling cannot see "
+                          "hold too many of the bests" if visible < P3_TARGET else "") + ".")
     low, high = COVERAGE_TARGET
     groups = ([g for g in FAMILIES if any(calibration_group(r) == g for r in rows)] if experiment == "local-search"
               else kinds_of(rows))
@@ -960,6 +1006,7 @@ def write_report(out: Path, plan: dict, rows: list[dict], experiment: str, missi
                   f"{fmt(100 * way, 0)} % of the way from random to perfect (k = 1, 2, 4: "
                   + ", ".join(f"{fmt(100 * p_k_ceiling(rows, k)[3], 0)} %" for k in (1, 2, 4))
                   + "), the most an estimator can be expected to go here."]
+        lines += ["", visible_sentence(rows)]
     if experiment == "prediction":
         lines += ["", "## The thesis (ARGoS) beside this run", "",
                   "Within-base Spearman and NSE medians for parameter variants and removals; thesis values from "
@@ -988,7 +1035,7 @@ def write_report(out: Path, plan: dict, rows: list[dict], experiment: str, missi
                      "own (hard-coded in benchmarks/prediction_quality.py and found by its searches).")
     lines += ["", "## Figures", ""]
     captions = {"nse_boxplot.png": "NSE per target, per estimator and kind (log scale)",
-                "p_k.png": "p_k(N) per estimator against the random and perfect rankings"}
+                "p_k.png": "p_k(N) per estimator against the random, IS-visible and perfect rankings"}
     for name in figure_names:
         caption = captions.get(name, f"estimate vs measured, {name[len('scatter_'):-4]} targets")
         lines += [f"![{caption}]({name})", ""]

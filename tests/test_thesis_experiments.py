@@ -144,6 +144,19 @@ def test_report_metrics_by_hand():
     assert te.nse_median(rows, "dwis") == pytest.approx((1.8 + 2.0) / 2)
 
 
+def test_the_is_visible_oracle_by_hand():
+    # j0 = 10; dwis predicts the base's mean for target 0 (invisible to IS, and the best: J = 12), 9.5 and 10.5
+    # for the others. The oracle ranks the visible ones by J (9, 11) and the invisible one at 10: order 2, 0, 1
+    rows = [{"base": "a", "base_mean": 10.0, "kind": "neighbourhood", "measured_mean": j, "measured_se": 0.1,
+             **{f"{e}_pred": p for e in te.ESTIMATORS}} for j, p in ((12.0, 10.0), (9.0, 9.5), (11.0, 10.5))]
+    assert te.invisible_to_is(rows).tolist() == [True, False, False]
+    per = te.p_k_by_neighbourhood(rows, (1, 2, 3))[0]
+    assert per["visible"] == pytest.approx([(10 - 11) / 10, (10 - 12) / 10, (10 - 12) / 10])
+    assert per["perfect"] == pytest.approx([-0.2, -0.2, -0.2])
+    assert te.best_invisible(rows) == (1, 1)
+    assert "the best neighbour is invisible in 1 of 1 neighbourhoods" in te.visible_sentence(rows, k=1)
+
+
 def test_the_targets_section_says_when_the_noise_hides_what_a_target_asks():
     rows = [{**r, "kind": kind} for r in _rows() for kind in ("params-mild", "removal")]
     # dwis ranks base a backwards and base b right: within-base Spearman 0; standard errors of 0.5 and 0.1 against
