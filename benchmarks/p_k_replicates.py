@@ -22,6 +22,8 @@ import math
 import sys
 from pathlib import Path
 
+import numpy as np
+
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
@@ -55,6 +57,19 @@ def load(dirs: list[Path]) -> list[list[dict]]:
 def share(rows: list[dict], estimator: str) -> tuple[float, tuple[float, float]]:
     """p_3's share of the way from random to perfect, and its 95% bootstrap interval over neighbourhoods."""
     return te.way_to_perfect(te.p_k_table(rows, (1, 2, 3)), estimator, K), te.way_interval(rows, estimator, K)
+
+
+def paired_difference(rows: list[dict], a: str, b: str) -> tuple[float, tuple[float, float]]:
+    """Share of `a` less share of `b` (points of the way from random to perfect, as fractions), and its 95%
+    bootstrap interval, the neighbourhoods resampled together for both: the D_WIS family's two forms compared."""
+    per = te.p_k_by_neighbourhood(rows, (K,))
+    quads = np.array([[d[n][0] for n in ("random", "perfect", a, b)] for d in per])
+
+    def difference(x: np.ndarray) -> float:
+        rnd, best, pa, pb = x.mean(axis=0)
+        return (pb - pa) / (rnd - best) if rnd != best else math.nan
+
+    return difference(quads), te.group_bootstrap_interval(quads, difference)
 
 
 def verdict(value: float, interval: tuple[float, float]) -> str:
@@ -99,6 +114,10 @@ def report(mission: str, dirs: list[Path]) -> str:
     dwis = pooled_shares["dwis"]
     lines.append(f"- dwis, the search's ranker (fixed before these data), pooled: {cell(*dwis).strip()}: "
                  f"{verdict(*dwis)}.")
+    gap = paired_difference(pooled, "dawis", "dwis")
+    lines.append(f"- dawis less dwis, paired over the pooled neighbourhoods: {te.fmt(100 * gap[0], 0)} points "
+                 f"{te._interval(gap[1], 100, 0)}" + (" (apart)" if gap[1][0] > 0 or gap[1][1] < 0 else " (not apart)")
+                 + ".")
     if len(replicates) > 1:
         first = {e: s[0][0] for e, s in shares.items() if not math.isnan(s[0][0])}
         chosen = max(first, key=first.get)
