@@ -72,12 +72,13 @@ def paired_difference(rows: list[dict], a: str, b: str) -> tuple[float, tuple[fl
     return difference(quads), te.group_bootstrap_interval(quads, difference)
 
 
+VERDICTS = {"met": "met", "met, not resolved": "met on these neighbourhoods, not resolved (the interval reaches below)",
+            "not resolved": "not resolved (the interval holds the target)",
+            "missed": "missed (the interval lies below)"}
+
+
 def verdict(value: float, interval: tuple[float, float]) -> str:
-    low, high = interval
-    target = te.P3_TARGET
-    if value >= target:
-        return "met" if low >= target else "met on these neighbourhoods, not resolved (the interval reaches below)"
-    return "not resolved (the interval holds the target)" if high >= target else "missed (the interval lies below)"
+    return VERDICTS[te.resolution(value, interval, te.P3_TARGET)]
 
 
 def cell(value: float, interval: tuple[float, float]) -> str:

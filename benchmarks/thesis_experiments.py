@@ -537,9 +537,10 @@ def best_invisible(rows: list[dict]) -> tuple[int, int]:
     return hidden, total
 
 
-def visible_sentence(rows: list[dict], k: int = 3) -> str:
-    """The IS-visible oracle's share at k, with its interval, and how often the best neighbour is invisible."""
-    way = way_to_perfect(p_k_table(rows, tuple(range(1, k + 1))), "visible", k)
+def visible_sentence(rows: list[dict], table: dict[str, list[tuple[float, float, int]]], k: int = 3) -> str:
+    """The IS-visible oracle's share at k (from `p_k_table(rows)`), with its interval, and how often the best
+    neighbour is invisible."""
+    way = way_to_perfect(table, "visible", k)
     hidden, total = best_invisible(rows)
     return (f"The IS-visible oracle ranks the targets importance sampling can see (dwis's prediction differs from "
             f"the base's mean) by their measured means and the others at the base's mean: the most any reweighting "
@@ -789,6 +790,15 @@ def thesis_comparison(rows: list[dict], mission: str, experiment: str) -> list[s
     return out
 
 
+def resolution(value: float, interval: tuple[float, float], target: float) -> str:
+    """Where a value and its 95% interval stand against a lower-bound target: 'met', 'met, not resolved' (the
+    interval reaches below), 'not resolved' (short, the interval holds the target) or 'missed' (it lies below)."""
+    low, high = interval
+    if value >= target:
+        return "met" if low >= target else "met, not resolved"
+    return "not resolved" if high >= target else "missed"
+
+
 def target_lines(rows: list[dict], mission: str, experiment: str) -> list[str]:
     """Each of issue 10's targets this report measures: the best estimator and dwis with their 95% bootstrap
     intervals over bases (neighbourhoods), the noise ceiling, the verdict."""
@@ -796,14 +806,16 @@ def target_lines(rows: list[dict], mission: str, experiment: str) -> list[str]:
                 unit: str = "", needed: str = "") -> str:
         scale = 100 if unit else 1  # a share in points of %, or a correlation
         digits = 0 if unit else 2
-        low, high = interval
         ci = f"the 95% interval over the {over} {_interval(interval, scale, digits)}"
-        if best >= target:
-            return f"met ({ci})" if low >= target else f"met on these {over}, not resolved: {ci} reaches below it"
+        state = resolution(best, interval, target)
+        if state == "met":
+            return f"met ({ci})"
+        if state == "met, not resolved":
+            return f"met on these {over}, not resolved: {ci} reaches below it"
         side = "below" if ceiling >= best else "above"  # above: the estimator's luck on few targets
         short = (f"{fmt(scale * (target - best), digits)}{' points' if unit else ''} short "
                  f"({fmt(scale * abs(ceiling - best), digits)} {side} the ceiling)")
-        gap = (f"not resolved: {short}, but {ci} holds the target" if high >= target else
+        gap = (f"not resolved: {short}, but {ci} holds the target" if state == "not resolved" else
                f"missed, {short}: {ci} lies below the target")
         if ceiling < target:
             return (f"{gap}; the ceiling is below the target too: with these measurements not even the true means "
@@ -1006,7 +1018,7 @@ def write_report(out: Path, plan: dict, rows: list[dict], experiment: str, missi
                   f"{fmt(100 * way, 0)} % of the way from random to perfect (k = 1, 2, 4: "
                   + ", ".join(f"{fmt(100 * p_k_ceiling(rows, k)[3], 0)} %" for k in (1, 2, 4))
                   + "), the most an estimator can be expected to go here."]
-        lines += ["", visible_sentence(rows)]
+        lines += ["", visible_sentence(rows, table)]
     if experiment == "prediction":
         lines += ["", "## The thesis (ARGoS) beside this run", "",
                   "Within-base Spearman and NSE medians for parameter variants and removals; thesis values from "

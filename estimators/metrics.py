@@ -139,9 +139,10 @@ def group_bootstrap_interval(values: npt.ArrayLike, statistic=None, level: float
                              seed: int = 0) -> tuple[float, float]:
     """Percentile bootstrap interval of `statistic` over independent groups (bases, neighbourhoods).
 
-    `values` holds one row per group (a 1-d array: one number per group); `statistic` maps an array of
-    resampled rows to a number, the mean of the first axis by default. The groups are what repeats
-    independently, so they are what is resampled; (nan, nan) with fewer than 2 groups.
+    `values` holds one row per group: a number, or a vector of numbers that `statistic` combines;
+    `statistic` maps an array of resampled rows to a number, the mean of the first axis by default.
+    The groups are what repeats independently, so they are what is resampled; (nan, nan) with fewer
+    than 2 groups.
     """
     x = np.asarray(values, dtype=np.float64)
     if x.shape[0] < 2:

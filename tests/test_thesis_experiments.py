@@ -154,7 +154,8 @@ def test_the_is_visible_oracle_by_hand():
     assert per["visible"] == pytest.approx([(10 - 11) / 10, (10 - 12) / 10, (10 - 12) / 10])
     assert per["perfect"] == pytest.approx([-0.2, -0.2, -0.2])
     assert te.best_invisible(rows) == (1, 1)
-    assert "the best neighbour is invisible in 1 of 1 neighbourhoods" in te.visible_sentence(rows, k=1)
+    sentence = te.visible_sentence(rows, te.p_k_table(rows), k=1)
+    assert "the best neighbour is invisible in 1 of 1 neighbourhoods" in sentence
 
 
 def test_the_targets_section_says_when_the_noise_hides_what_a_target_asks():
