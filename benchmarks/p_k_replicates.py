@@ -31,6 +31,10 @@ from benchmarks import thesis_experiments as te  # noqa: E402
 from sim.errors import PfsmError  # noqa: E402
 
 K = 3
+#: rankings fixed before some replicates existed: name -> the first replicate it had not seen. The operator rankings
+#: (thesis_experiments.OPERATOR_RANKINGS) were chosen on 2026-12-23 from replicates 0 and 1 of each mission, among
+#: about 40 variants (a support penalty, medians, dawis forms), before replicate 2 was simulated
+PREREGISTERED = {"dwis+op": 2, "dawis+op": 2}
 
 
 def replicate_dirs(mission: str) -> list[Path]:
@@ -50,7 +54,7 @@ def load(dirs: list[Path]) -> list[list[dict]]:
         rows = te.read_csv(path)
         if {r["kind"] for r in rows} != {"neighbourhood"}:
             raise PfsmError(f"{path} is not a local-search experiment's results")
-        out.append([{**r, "base": f"{r['base']}@{i}"} for r in rows])
+        out.append([{**r, "base": f"{r['base']}@{i}", "base_name": r["base"]} for r in rows])
     return out
 
 
@@ -61,7 +65,7 @@ def share(rows: list[dict], estimator: str) -> tuple[float, tuple[float, float]]
 
 def paired_difference(rows: list[dict], a: str, b: str) -> tuple[float, tuple[float, float]]:
     """Share of `a` less share of `b` (points of the way from random to perfect, as fractions), and its 95%
-    bootstrap interval, the neighbourhoods resampled together for both: the D_WIS family's two forms compared."""
+    bootstrap interval, the neighbourhoods resampled together for both: two rankings compared."""
     per = te.p_k_by_neighbourhood(rows, (K,))
     quads = np.array([[d[n][0] for n in ("random", "perfect", a, b)] for d in per])
 
@@ -85,6 +89,12 @@ def cell(value: float, interval: tuple[float, float]) -> str:
     return f"{te.fmt(100 * value, 0):>5} % {te._interval(interval, 100, 0):<11}"
 
 
+def gap_cell(rows: list[dict], a: str, b: str = "dwis") -> str:
+    gap = paired_difference(rows, a, b)
+    return (f"{te.fmt(100 * gap[0], 0)} points {te._interval(gap[1], 100, 0)}"
+            + (" (apart)" if gap[1][0] > 0 or gap[1][1] < 0 else " (not apart)"))
+
+
 def report(mission: str, dirs: list[Path]) -> str:
     replicates = load(dirs)
     pooled = [r for rows in replicates for r in rows]
@@ -96,10 +106,13 @@ def report(mission: str, dirs: list[Path]) -> str:
              f"95% percentile-bootstrap interval over neighbourhoods. Target: at least {te.P3_TARGET:.0%}.", ""]
     header = f"{'estimator':<9} " + " ".join(f"{'replicate ' + str(i):<19}" for i in range(len(dirs))) + " pooled"
     lines += [header, "-" * len(header)]
-    shares = {e: [share(rows, e) for rows in replicates] for e in te.ESTIMATORS}
-    pooled_shares = {e: share(pooled, e) for e in te.ESTIMATORS}
-    for e in te.ESTIMATORS:
-        lines.append(f"{e:<9} " + " ".join(f"{cell(*s):<19}" for s in shares[e]) + " " + cell(*pooled_shares[e]))
+    ranked = (*te.ESTIMATORS, *te.OPERATOR_RANKINGS)
+    shares = {e: [share(rows, e) for rows in replicates] for e in ranked}
+    pooled_shares = {e: share(pooled, e) for e in ranked}
+    for e in ranked:
+        lines.append(f"{e:<9} " + " ".join(f"{cell(*s):<19}" for s in shares[e]) + " " + cell(*pooled_shares[e])
+                     + ("  (cross-fitted over bases: thesis_experiments.OPERATOR_RANKINGS)" if e in te.OPERATOR_RANKINGS
+                        else ""))
     visible = [share(rows, "visible") for rows in replicates]
     lines.append(f"{'visible':<9} " + " ".join(f"{cell(*s):<19}" for s in visible) + " "
                  + cell(*share(pooled, "visible")) + "  (the IS-visible oracle, not an estimator)")
@@ -115,18 +128,26 @@ def report(mission: str, dirs: list[Path]) -> str:
     dwis = pooled_shares["dwis"]
     lines.append(f"- dwis, the search's ranker (fixed before these data), pooled: {cell(*dwis).strip()}: "
                  f"{verdict(*dwis)}.")
-    gap = paired_difference(pooled, "dawis", "dwis")
-    lines.append(f"- dawis less dwis, paired over the pooled neighbourhoods: {te.fmt(100 * gap[0], 0)} points "
-                 f"{te._interval(gap[1], 100, 0)}" + (" (apart)" if gap[1][0] > 0 or gap[1][1] < 0 else " (not apart)")
-                 + ".")
+    for a in ("dawis", *te.OPERATOR_RANKINGS):
+        lines.append(f"- {a} less dwis, paired over the pooled neighbourhoods: {gap_cell(pooled, a)}.")
+    for name, first_unseen in PREREGISTERED.items():
+        unseen = [r for rows in replicates[first_unseen:] for r in rows]
+        if not unseen:
+            lines.append(f"- Preregistered {name}: no replicate from {first_unseen} on yet, so no held-out test.")
+            continue
+        held = share(unseen, name)
+        lines.append(f"- Preregistered {name}, held out (fixed before replicate {first_unseen}; replicates "
+                     f"{first_unseen}..{len(replicates) - 1}, {len({r['base'] for r in unseen})} neighbourhoods, "
+                     f"cross-fitted over their bases only): {cell(*held).strip()}: {verdict(*held)}; dwis there "
+                     f"{cell(*share(unseen, 'dwis')).strip()}; {name} less dwis, paired: {gap_cell(unseen, name)}.")
     if len(replicates) > 1:
-        first = {e: s[0][0] for e, s in shares.items() if not math.isnan(s[0][0])}
+        first = {e: s[0][0] for e, s in shares.items() if e in te.ESTIMATORS and not math.isnan(s[0][0])}
         chosen = max(first, key=first.get)
         rest = [r for rows in replicates[1:] for r in rows]
         held = share(rest, chosen)
         lines.append(f"- Held out: {chosen}, the best on replicate 0 ({100 * first[chosen]:.0f} %), on the other "
                      f"replicates' {sum(n[1:])} neighbourhoods: {cell(*held).strip()}: {verdict(*held)}.")
-    defined = {e: s for e, s in pooled_shares.items() if not math.isnan(s[0])}
+    defined = {e: s for e, s in pooled_shares.items() if e in te.ESTIMATORS and not math.isnan(s[0])}
     best = max(defined, key=lambda e: defined[e][0])
     lines.append(f"- Best pooled (picked from {len(te.ESTIMATORS)} on these data, so it leans high): {best} "
                  f"{cell(*defined[best]).strip()}: {verdict(*defined[best])}.")

@@ -426,6 +426,12 @@ def calibrated(rows: list[dict], estimator: str, reference: str | None = None) -
 
 
 REFERENCE_RANKINGS = ("random", "visible", "perfect")  # the rankings p_k sets the estimators against
+#: an estimator where importance sampling sees the target, and where it does not (`invisible_to_is`), the base's mean
+#: moved by the target's operator's mean relative gain over the other bases' targets (`operator_gain_predictions`):
+#: what a search could learn from the candidates it has measured. Fixed on 2026-12-23 from the first two replicates
+#: of each mission (p_k_replicates.py's PREREGISTERED), before their third replicate was simulated
+OPERATOR_RANKINGS = {"dwis+op": "dwis", "dawis+op": "dawis"}
+RANKINGS = (*ESTIMATORS, *OPERATOR_RANKINGS, *REFERENCE_RANKINGS)  # every ranking p_k_table reports
 
 
 def invisible_to_is(rows: list[dict]) -> np.ndarray:
@@ -435,20 +441,47 @@ def invisible_to_is(rows: list[dict]) -> np.ndarray:
     return np.isnan(P) | np.isclose(P, _col(rows, "base_mean"), rtol=1e-6, atol=0)
 
 
+def operator_of_row(row: dict) -> str:
+    """The operator that made a neighbour (`optimizer.mutations.operator_of` of its label; "" without one)."""
+    return row.get("label", "").split(":")[0]
+
+
+def operator_gain_predictions(rows: list[dict], estimator: str) -> np.ndarray:
+    """Per row: `estimator`'s prediction where importance sampling sees the target; where it does not, the
+    base's mean times (1 + the mean of (measured - base mean) / base mean over the targets of the same operator
+    from the other bases (cross-fitted: a neighbourhood's own measurements never rank it; the base's mean
+    where no other base has the operator). Bases are told apart by `base_name` where rows carry it (replicates
+    pooled: the same base's other neighbourhoods are left out too), else by `base`."""
+    name = [r.get("base_name", r["base"]) for r in rows]
+    ops = [operator_of_row(r) for r in rows]
+    gain: dict[tuple[str, str], list[float]] = {}
+    for r, b, op in zip(rows, name, ops, strict=True):
+        if r["base_mean"] > 0:
+            gain.setdefault((b, op), []).append((r["measured_mean"] - r["base_mean"]) / r["base_mean"])
+    out = _col(rows, f"{estimator}_pred")
+    for i in np.flatnonzero(invisible_to_is(rows)):
+        elsewhere = [g for (b, op), gs in gain.items() if op == ops[i] and b != name[i] for g in gs]
+        out[i] = rows[i]["base_mean"] * (1 + (float(np.mean(elsewhere)) if elsewhere else 0.0))
+    return out
+
+
 def p_k_by_neighbourhood(rows: list[dict], ks: Sequence[int] = (1, 2, 3, 4)) -> list[dict[str, list[float]]]:
-    """One dict per neighbourhood (base, with J_orig > 0): ranking (an estimator or REFERENCE_RANKINGS) -> p_k
-    per k; nan where k > N or the estimator predicts nothing there. `rows` hold one neighbourhood per base.
+    """One dict per neighbourhood (base, with J_orig > 0): ranking (RANKINGS) -> p_k per k; nan where k > N or
+    the estimator predicts nothing there. `rows` hold one neighbourhood per base.
 
     'visible' is the perfect ranking of what importance sampling sees: the measured means of the targets it
     can see, the base's mean for the others (`invisible_to_is`), so the most any reweighting of the base's
-    runs can find."""
+    runs can find. OPERATOR_RANKINGS are cross-fitted over the bases (`operator_gain_predictions`)."""
     out = []
+    predictions = {f"{e}_pred": _col(rows, f"{e}_pred") for e in ESTIMATORS}
+    predictions |= {f"{n}_pred": operator_gain_predictions(rows, e) for n, e in OPERATOR_RANKINGS.items()}
     for base in dict.fromkeys(r["base"] for r in rows):
-        sel = [r for r in rows if r["base"] == base]
+        at = [i for i, r in enumerate(rows) if r["base"] == base]
+        sel = [rows[i] for i in at]
         j0, J = sel[0]["base_mean"], _col(sel, "measured_mean")
         if not j0 > 0:
             continue
-        per = {n: [math.nan] * len(ks) for n in (*ESTIMATORS, *REFERENCE_RANKINGS)}
+        per = {n: [math.nan] * len(ks) for n in RANKINGS}
         seen = np.where(invisible_to_is(sel), j0, J)
         for i, k in enumerate(ks):
             if k > J.size:
@@ -456,8 +489,8 @@ def p_k_by_neighbourhood(rows: list[dict], ks: Sequence[int] = (1, 2, 3, 4)) -> 
             per["random"][i] = p_k_random(j0, J, k)
             per["visible"][i] = p_k(j0, J, seen, k)
             per["perfect"][i] = p_k_perfect(j0, J, k)
-            for e in ESTIMATORS:
-                P = _col(sel, f"{e}_pred")
+            for e in (*ESTIMATORS, *OPERATOR_RANKINGS):
+                P = predictions[f"{e}_pred"][at]
                 if not np.isnan(P).all():  # an undefined prediction ranks last
                     per[e][i] = p_k(j0, J, np.where(np.isnan(P), -np.inf, P), k)
         out.append(per)
@@ -465,11 +498,10 @@ def p_k_by_neighbourhood(rows: list[dict], ks: Sequence[int] = (1, 2, 3, 4)) -> 
 
 
 def p_k_table(rows: list[dict], ks: Sequence[int] = (1, 2, 3, 4)) -> dict[str, list[tuple[float, float, int]]]:
-    """Ranking (an estimator or REFERENCE_RANKINGS) -> per k: (mean p_k over neighbourhoods, its standard error,
-    count)."""
+    """Ranking (RANKINGS) -> per k: (mean p_k over neighbourhoods, its standard error, count)."""
     per = p_k_by_neighbourhood(rows, ks)
     return {n: [_mean_se([d[n][i] for d in per if not math.isnan(d[n][i])]) for i in range(len(ks))]
-            for n in (*ESTIMATORS, *REFERENCE_RANKINGS)}
+            for n in RANKINGS}
 
 
 def way_to_perfect(table: dict[str, list[tuple[float, float, int]]], estimator: str, k: int = 3) -> float:
@@ -548,6 +580,16 @@ def visible_sentence(rows: list[dict], table: dict[str, list[tuple[float, float,
             f"At k = {k} it goes {fmt(100 * way, 0)} % "
             f"{_interval(way_interval(rows, 'visible', k), 100, 0)} of the way from random to perfect; the best "
             f"neighbour is invisible in {hidden} of {total} neighbourhoods.")
+
+
+def operator_sentence(rows: list[dict], table: dict[str, list[tuple[float, float, int]]], k: int = 3) -> str:
+    """What OPERATOR_RANKINGS are, and their shares at k (from `p_k_table(rows)`) beside their estimators'."""
+    cells = [f"{n} {fmt(100 * way_to_perfect(table, n, k), 0)} % {_interval(way_interval(rows, n, k), 100, 0)} "
+             f"(plain {e} {fmt(100 * way_to_perfect(table, e, k), 0)} %)" for n, e in OPERATOR_RANKINGS.items()]
+    return ("The operator rankings (dwis+op, dawis+op) rank what importance sampling sees by the estimator and the "
+            "rest by the base's mean moved by their operator's mean relative gain on the other bases' "
+            "neighbourhoods (cross-fitted: a neighbourhood's own measurements never rank it), what a search "
+            f"could learn from the candidates it measured. At k = {k}: " + "; ".join(cells) + ".")
 
 
 def p_k_ceiling(rows: list[dict], k: int = 3) -> tuple[float, float, float, float]:
@@ -667,10 +709,12 @@ def figures(rows: list[dict], out: Path, experiment: str) -> list[str]:
             if n in REFERENCE_RANKINGS:
                 lines = {"random": "--", "visible": "-.", "perfect": ":"}
                 style = dict(color="0.5" if n == "visible" else "k", ls=lines[n], lw=2, marker="o", ms=3)
+            elif n in OPERATOR_RANKINGS:  # thick, in colours tab20 leaves to no estimator
+                style = dict(color={"dwis+op": "crimson", "dawis+op": "navy"}[n], marker="P", ms=5, lw=2.2)
             else:  # 13 estimators: a colour of tab20 and a marker each, so that no two look alike
                 i = ESTIMATORS.index(n)
                 style = dict(color=plt.get_cmap("tab20")(i % 20), marker="os^Dv<>"[i % 7], ms=4, lw=1.2)
-            ax.errorbar(ks + (0 if n in REFERENCE_RANKINGS else 0.02 * (ESTIMATORS.index(n) - 5)), mean,
+            ax.errorbar(ks + (0 if n in REFERENCE_RANKINGS else 0.02 * (RANKINGS.index(n) - 6)), mean,
                         yerr=np.nan_to_num(se), capsize=3, label="IS-visible oracle" if n == "visible" else n,
                         **style)
         ax.set_xticks(ks)
@@ -1018,7 +1062,7 @@ def write_report(out: Path, plan: dict, rows: list[dict], experiment: str, missi
                   f"{fmt(100 * way, 0)} % of the way from random to perfect (k = 1, 2, 4: "
                   + ", ".join(f"{fmt(100 * p_k_ceiling(rows, k)[3], 0)} %" for k in (1, 2, 4))
                   + "), the most an estimator can be expected to go here."]
-        lines += ["", visible_sentence(rows, table)]
+        lines += ["", visible_sentence(rows, table), "", operator_sentence(rows, table)]
     if experiment == "prediction":
         lines += ["", "## The thesis (ARGoS) beside this run", "",
                   "Within-base Spearman and NSE medians for parameter variants and removals; thesis values from "

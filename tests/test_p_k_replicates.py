@@ -50,3 +50,21 @@ def test_replicates_are_found_in_seed_order(tmp_path, monkeypatch):
         (tmp_path / "docs/results" / name).mkdir(parents=True)
     assert [d.name for d in pkr.replicate_dirs("shelter")] == [
         "local-search-shelter", "local-search-shelter-seed2", "local-search-shelter-seed10"]
+
+
+def test_a_preregistered_ranking_is_tested_only_on_the_replicates_it_had_not_seen(tmp_path):
+    dirs = [tmp_path / name for name in ("local-search-foraging", "local-search-foraging-seed1",
+                                         "local-search-foraging-seed2")]
+    for d in dirs:
+        d.mkdir()
+        shutil.copy(COMMITTED / "results.csv", d / "results.csv")
+    rows = te.read_csv(COMMITTED / "results.csv")
+    table = te.p_k_table(rows)
+    assert "no replicate from 2 on yet" in pkr.report("foraging", dirs[:2])
+    text = pkr.report("foraging", dirs)
+    # replicate 2 alone is the committed report again, and its operator gains come from its own other bases
+    for name in pkr.PREREGISTERED:
+        line = next(ln for ln in text.splitlines() if ln.startswith(f"- Preregistered {name}, held out"))
+        assert f"10 neighbourhoods, cross-fitted over their bases only): {100 * te.way_to_perfect(table, name):.0f} %" \
+            in line
+        assert f"dwis there {100 * te.way_to_perfect(table, 'dwis'):.0f} %" in line

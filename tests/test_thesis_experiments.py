@@ -144,6 +144,26 @@ def test_report_metrics_by_hand():
     assert te.nse_median(rows, "dwis") == pytest.approx((1.8 + 2.0) / 2)
 
 
+def test_operator_gains_rank_what_importance_sampling_cannot_see_cross_fitted_by_hand():
+    # two bases; dwis sees nothing of base a's "beh" targets (prediction = base mean) but sees its "tr" target
+    def row(base, j0, label, measured, pred):
+        return {"base": base, "base_mean": j0, "label": f"{label}: x", "measured_mean": measured,
+                **{f"{e}_pred": pred for e in te.ESTIMATORS}}
+
+    rows = [row("a", 10.0, "beh", 12.0, 10.0), row("a", 10.0, "tr", 9.0, 10.5), row("a", 10.0, "new", 8.0, 10.0),
+            row("b", 20.0, "beh", 10.0, 20.0), row("b", 20.0, "beh", 30.0, 19.0), row("b", 20.0, "tr", 16.0, 20.0)]
+    P = te.operator_gain_predictions(rows, "dwis")
+    # a/beh: base b's beh gains (-0.5, +0.5) average 0 -> 10; a/tr visible: its prediction; a/new: no other
+    # base has it -> the base's mean. b/beh invisible: a's beh gain +0.2 -> 24; b/beh visible: 19; b/tr: a's tr
+    # gain -0.1 -> 18 (its own target's measurement never ranks it)
+    assert P.tolist() == pytest.approx([10.0, 10.5, 10.0, 24.0, 19.0, 18.0])
+    # the same base in two replicates (base_name): its other neighbourhood is left out of its gains
+    twice = [{**r, "base": f"{r['base']}@{i}", "base_name": r["base"]} for i in (0, 1) for r in rows]
+    assert te.operator_gain_predictions(twice, "dwis").tolist() == pytest.approx(P.tolist() * 2)
+    per = te.p_k_by_neighbourhood(rows, (1,))
+    assert per[1]["dwis+op"] == pytest.approx([(20 - 10) / 20])  # b: 24 (J 10) ranks first; dwis takes 20s (ties)
+
+
 def test_the_is_visible_oracle_by_hand():
     # j0 = 10; dwis predicts the base's mean for target 0 (invisible to IS, and the best: J = 12), 9.5 and 10.5
     # for the others. The oracle ranks the visible ones by J (9, 11) and the invisible one at 10: order 2, 0, 1
