@@ -32,7 +32,9 @@ Arms (--scale full: 2500 steps, 20 robots, --runs 10):
                       share given to the operators in turn),
                       turns-swap (cued-turns with --mix cued-swap: a new state may also be entered
                       from a state full of transitions), turns-replace (cued-turns with --mix
-                      cued-replace: at the state cap, a state makes way for a cued one)
+                      cued-replace: at the state cap, a state makes way for a cued one), turns-history
+                      (cued-turns with --invisible-ranker history: the invisible share by its
+                      operators' record in the search; defined after the twelfth run, not yet run)
     aggregation, shelter: from random starts, 3 seeds, budget 1000: default, random, irace
     cued-open and cued-pi (the eighth run: --rank-by p-improve, cued-open also --share-pool open); cued-spread
     and cued-turns (the ninth run: --rank-by spread, and p-improve+spread; the tenth ran cued-turns in every
@@ -118,6 +120,9 @@ RANKER_OPTIONS: dict[str, dict[str, Any]] = {  # arm name -> SearchConfig option
     "turns-swap": {"mix": "cued-swap", "rank_by": "p-improve+spread"},
     # cued-turns, with a move that frees a place for a cued state at the state cap (remove one, add one)
     "turns-replace": {"mix": "cued-replace", "rank_by": "p-improve+spread"},
+    # cued-turns, its invisible share ranked by the operators' mean gain on the search's races so far (the local-search
+    # reports' operator rankings, in a search: benchmarks/p_k_replicates.py)
+    "turns-history": {"mix": "cued", "rank_by": "p-improve+spread", "invisible_ranker": "history"},
 }
 RANKER_OPTIONS = {arm: {**PREVIOUS_MIX, **options} for arm, options in RANKER_OPTIONS.items()}
 # The loop of the first full run (up to commit bd1344d): visible candidates ranked by expected

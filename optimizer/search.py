@@ -8,8 +8,9 @@ Each iteration:
 2. ranks the *visible* candidates by the estimator's predicted improvement over the current
    (a paired bootstrap: `--rank-by`), and gives the *invisible* ones (behaviour changes, new
    states, the initial state: no importance weight sees them) an explicit share of the top-k,
-   ranked at random, in turns over their operators (`--invisible-ranker per-operator`) or by an
-   estimator that does see them (`--invisible-ranker model`);
+   ranked at random, in turns over their operators (`--invisible-ranker per-operator`), by their
+   operators' mean gain on the races so far (`--invisible-ranker history`) or by an estimator
+   that does see them (`--invisible-ranker model`);
 3. races the top-k on the common seeds (`optimizer.racing`): 2, then 5, then ... `--runs` seeds,
    dropping a candidate as soon as a paired test says it is worse than the current;
 4. accepts the best survivor of the full `--runs` seeds if its mean beats the current's (or, a
@@ -39,7 +40,7 @@ import signal
 import threading
 import time
 import tomllib
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from concurrent.futures import Executor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -77,7 +78,9 @@ PROGRESS = ("fresh", "accepted")
 #: went mostly to behaviour-parameter changes, the operator that spawns the most invisible candidates and buys
 #: the least per run, and seldom to new states, which buy the most (benchmarks/ranker_in_search.py, section 4); in
 #: turns it raced no more new states from elite 947 (benchmarks/search_efficiency.py, arm cued-ops: not better)
-BLIND_ORDERS = ("random", "per-operator")
+#: "history" ranks the pool by its operators' track record in this search (`history_order`): the search's form of
+#: the local-search reports' operator rankings (benchmarks/thesis_experiments.py, OPERATOR_RANKINGS)
+BLIND_ORDERS = ("random", "per-operator", "history")
 SHARE_POOLS = ("invisible", "open")
 #: options added to SearchConfig after logs of this LOG_VERSION were written, with the value that reproduces how
 #: those searches ran: `--resume` of an older log continues the search it started, whatever the default is now
@@ -298,6 +301,18 @@ def per_operator_order(candidates: list[int], operators: list[str], rng: np.rand
     for turn in range(max(map(len, queues), default=0)):
         out.extend(q[turn] for q in queues if turn < len(q))
     return out
+
+
+def history_order(candidates: list[int], operators: list[str], gains: Mapping[str, Sequence[float]],
+                  rng: np.random.Generator) -> list[int]:
+    """`candidates` best first by their operator's mean relative gain on the first race stage so far in this
+    search (`gains`: operator -> gains); operators not raced yet first of all (nothing is known: try them), and
+    equals in a random order."""
+    def key(j: int) -> float:
+        seen = gains.get(operators[j])
+        return -math.inf if not seen else -float(np.mean(seen))
+
+    return [candidates[j] for j in sorted(rng.permutation(len(candidates)).tolist(), key=key)]
 
 
 def fresh_seeds(n: int) -> list[int]:
@@ -573,6 +588,8 @@ class _Search:
         self._twin: tuple[FSM, dict[int, Trace]] | None = None  # the current FSM and its run of each seed
         self._draws: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # transition draws of the current seeds
         self.track: list[tuple[float, float]] = []  # (predicted, first-stage measured) gain of ranked candidates
+        #: operator -> first-stage gain / the current's mean there, of every candidate raced (`history_order`)
+        self.operator_gains: dict[str, list[float]] = {}
 
     def _epoch_seeds(self, epoch: int) -> list[int]:
         """The common seeds of an epoch: the next --runs children of the search's seed sequence."""
@@ -675,6 +692,10 @@ class _Search:
             if stage == 0 and reference is not None:
                 self.track += [(e.predicted, float(np.mean(e.scores - reference[:n])))
                                for e in alive if e.predicted is not None]
+                if (base := float(np.mean(reference[:n]))) != 0:
+                    for e in alive:
+                        self.operator_gains.setdefault(operator_of(e.label), []).append(
+                            float(np.mean(e.scores - reference[:n])) / abs(base))
             if n == c.runs:
                 break
             if reference is None:  # a population race: the leader is the reference; equal score vectors
@@ -740,6 +761,11 @@ class _Search:
             blind = [blind[j] for j in rng.permutation(len(blind))]
         elif c.invisible_ranker == "per-operator":
             blind = per_operator_order(blind, [operator_of(info[i]["label"]) for i in blind], rng)
+        elif c.invisible_ranker == "history":
+            ops = [operator_of(info[i]["label"]) for i in blind]
+            for i, op in zip(blind, ops, strict=True):  # logged: what ranked it (None: its operator not raced yet)
+                info[i]["operator_gain"] = float(np.mean(self.operator_gains[op])) if op in self.operator_gains else None
+            blind = history_order(blind, ops, self.operator_gains, rng)
         else:
             from estimators import estimate
 

@@ -687,3 +687,45 @@ def test_per_operator_share_races_distinct_operators(tmp_path):
     assert checked
     with pytest.raises(PfsmError, match="--invisible-ranker 'bogus': known are .*random, per-operator"):
         SearchConfig(invisible_ranker="bogus")
+
+
+@given(st.lists(st.sampled_from("abcd"), max_size=12),
+       st.dictionaries(st.sampled_from("abc"), st.lists(st.floats(-1, 1), min_size=1, max_size=3)),
+       st.integers(0, 2**32 - 1))
+def test_history_order_puts_untried_operators_first_then_the_best_mean_gain(operators, gains, seed):
+    """`--invisible-ranker history`: a permutation of the pool, untried operators first, then by mean gain."""
+    from optimizer.search import history_order
+
+    pool = list(range(100, 100 + len(operators)))
+    order = history_order(pool, operators, gains, np.random.default_rng(seed))
+    assert sorted(order) == pool
+    op = dict(zip(pool, operators, strict=True))
+    keys = [-np.inf if op[i] not in gains else -np.mean(gains[op[i]]) for i in order]
+    assert keys == sorted(keys)
+
+
+def test_history_share_races_the_operators_with_the_best_record(tmp_path):
+    """In a search, each race's invisible slots go to the candidates whose operator did best on the races before
+    (untried first), and an operator has a record exactly when a candidate of it was raced before."""
+    config = SearchConfig(**{**SMALL, "budget": 160, "top_k": 4, "invisible_slots": 3, "neighbours": 12,
+                             "invisible_ranker": "history"})
+    search(config, tmp_path)
+    raced: set[str] = set()
+    checked = 0
+    for e in events(tmp_path):
+        if e["event"] != "neighbourhood":
+            continue
+        cands = e["candidates"]
+        pool = [i for i, c in enumerate(cands) if c["evidence"] in ("invisible", "flat")]
+        for i in pool:
+            assert (cands[i]["operator_gain"] is not None) == (cands[i]["label"].split(":")[0] in raced)
+
+        def key(i: int) -> float:
+            return -np.inf if cands[i]["operator_gain"] is None else -cands[i]["operator_gain"]
+
+        chosen = [i for i, slot in zip(e["chosen"], e["slots"], strict=True) if slot == "invisible"]
+        assert [key(i) for i in chosen] == sorted(key(i) for i in chosen)
+        assert all(key(i) >= max(key(j) for j in chosen) for i in pool if i not in chosen) if chosen else True
+        checked += any(cands[i]["operator_gain"] is not None for i in chosen)
+        raced |= {cands[i]["label"].split(":")[0] for i in e["chosen"]}
+    assert checked

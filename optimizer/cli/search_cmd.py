@@ -85,8 +85,10 @@ def search_command(
                                                  "estimator cannot see (behaviour changes, new states).")]
     = _D["invisible_slots"],
     invisible_ranker: Annotated[str, typer.Option("--invisible-ranker", help="random; per-operator (the slots "
-                                                  "go to the operators in turn, a random candidate of each); or "
-                                                  "an estimator that sees them (model).")] = _D["invisible_ranker"],
+                                                  "go to the operators in turn, a random candidate of each); "
+                                                  "history (by their operator's mean gain on this search's races "
+                                                  "so far, operators not raced yet first); or an estimator that "
+                                                  "sees them (model).")] = _D["invisible_ranker"],
     share_pool: Annotated[str, typer.Option("--share-pool", help="Where the --invisible-slots draw from: invisible "
                                             "(candidates the estimator cannot see) or open (at random over every "
                                             "candidate the ranked slots left).")] = _D["share_pool"],
