@@ -58,9 +58,12 @@ def load(dirs: list[Path]) -> list[list[dict]]:
     return out
 
 
-def share(rows: list[dict], estimator: str) -> tuple[float, tuple[float, float]]:
-    """p_3's share of the way from random to perfect, and its 95% bootstrap interval over neighbourhoods."""
-    return te.way_to_perfect(te.p_k_table(rows, (1, 2, 3)), estimator, K), te.way_interval(rows, estimator, K)
+def shares(rows: list[dict]) -> dict[str, tuple[float, tuple[float, float]]]:
+    """Every ranking's p_3 share of the way from random to perfect, and its 95% bootstrap interval over
+    neighbourhoods (the per-neighbourhood p_3 computed once for all of them)."""
+    per = te.p_k_by_neighbourhood(rows, (K,))
+    table = te.p_k_summary(per)  # its only k is K: way_to_perfect's k = 1 reads it
+    return {n: (te.way_to_perfect(table, n, 1), te.share_interval(per, n)) for n in te.RANKINGS}
 
 
 def paired_difference(rows: list[dict], a: str, b: str) -> tuple[float, tuple[float, float]]:
@@ -107,15 +110,15 @@ def report(mission: str, dirs: list[Path]) -> str:
     header = f"{'estimator':<9} " + " ".join(f"{'replicate ' + str(i):<19}" for i in range(len(dirs))) + " pooled"
     lines += [header, "-" * len(header)]
     ranked = (*te.ESTIMATORS, *te.OPERATOR_RANKINGS)
-    shares = {e: [share(rows, e) for rows in replicates] for e in ranked}
-    pooled_shares = {e: share(pooled, e) for e in ranked}
+    each, pooled_all = [shares(rows) for rows in replicates], shares(pooled)
+    per_replicate = {e: [s[e] for s in each] for e in ranked}
+    pooled_shares = {e: pooled_all[e] for e in ranked}
     for e in ranked:
-        lines.append(f"{e:<9} " + " ".join(f"{cell(*s):<19}" for s in shares[e]) + " " + cell(*pooled_shares[e])
+        lines.append(f"{e:<9} " + " ".join(f"{cell(*s):<19}" for s in per_replicate[e]) + " " + cell(*pooled_shares[e])
                      + ("  (cross-fitted over bases: thesis_experiments.OPERATOR_RANKINGS)" if e in te.OPERATOR_RANKINGS
                         else ""))
-    visible = [share(rows, "visible") for rows in replicates]
-    lines.append(f"{'visible':<9} " + " ".join(f"{cell(*s):<19}" for s in visible) + " "
-                 + cell(*share(pooled, "visible")) + "  (the IS-visible oracle, not an estimator)")
+    lines.append(f"{'visible':<9} " + " ".join(f"{cell(*s['visible']):<19}" for s in each) + " "
+                 + cell(*pooled_all["visible"]) + "  (the IS-visible oracle, not an estimator)")
     table = te.p_k_table(pooled, (1, 2, K))
     random_p3, way = table["random"][K - 1][0], te.p_k_ceiling(pooled, K)[3]
     hidden = te.best_invisible(pooled)
@@ -135,16 +138,17 @@ def report(mission: str, dirs: list[Path]) -> str:
         if not unseen:
             lines.append(f"- Preregistered {name}: no replicate from {first_unseen} on yet, so no held-out test.")
             continue
-        held = share(unseen, name)
+        held_out = shares(unseen)
+        held = held_out[name]
         lines.append(f"- Preregistered {name}, held out (fixed before replicate {first_unseen}; replicates "
                      f"{first_unseen}..{len(replicates) - 1}, {len({r['base'] for r in unseen})} neighbourhoods, "
                      f"cross-fitted over their bases only): {cell(*held).strip()}: {verdict(*held)}; dwis there "
-                     f"{cell(*share(unseen, 'dwis')).strip()}; {name} less dwis, paired: {gap_cell(unseen, name)}.")
+                     f"{cell(*held_out['dwis']).strip()}; {name} less dwis, paired: {gap_cell(unseen, name)}.")
     if len(replicates) > 1:
-        first = {e: s[0][0] for e, s in shares.items() if e in te.ESTIMATORS and not math.isnan(s[0][0])}
+        first = {e: each[0][e][0] for e in te.ESTIMATORS if not math.isnan(each[0][e][0])}
         chosen = max(first, key=first.get)
         rest = [r for rows in replicates[1:] for r in rows]
-        held = share(rest, chosen)
+        held = shares(rest)[chosen]
         lines.append(f"- Held out: {chosen}, the best on replicate 0 ({100 * first[chosen]:.0f} %), on the other "
                      f"replicates' {sum(n[1:])} neighbourhoods: {cell(*held).strip()}: {verdict(*held)}.")
     defined = {e: s for e, s in pooled_shares.items() if e in te.ESTIMATORS and not math.isnan(s[0])}

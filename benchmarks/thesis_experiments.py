@@ -499,9 +499,13 @@ def p_k_by_neighbourhood(rows: list[dict], ks: Sequence[int] = (1, 2, 3, 4)) -> 
 
 def p_k_table(rows: list[dict], ks: Sequence[int] = (1, 2, 3, 4)) -> dict[str, list[tuple[float, float, int]]]:
     """Ranking (RANKINGS) -> per k: (mean p_k over neighbourhoods, its standard error, count)."""
-    per = p_k_by_neighbourhood(rows, ks)
-    return {n: [_mean_se([d[n][i] for d in per if not math.isnan(d[n][i])]) for i in range(len(ks))]
-            for n in RANKINGS}
+    return p_k_summary(p_k_by_neighbourhood(rows, ks))
+
+
+def p_k_summary(per: list[dict[str, list[float]]]) -> dict[str, list[tuple[float, float, int]]]:
+    """`p_k_table` of `p_k_by_neighbourhood`'s output (its ks, in its order)."""
+    ks = len(per[0]["random"]) if per else 0
+    return {n: [_mean_se([d[n][i] for d in per if not math.isnan(d[n][i])]) for i in range(ks)] for n in RANKINGS}
 
 
 def way_to_perfect(table: dict[str, list[tuple[float, float, int]]], estimator: str, k: int = 3) -> float:
@@ -517,7 +521,12 @@ def _share_of_means(trios: np.ndarray) -> float:
 
 def way_interval(rows: list[dict], estimator: str, k: int = 3) -> tuple[float, float]:
     """95% bootstrap interval of `way_to_perfect` over the neighbourhoods (what repeats independently)."""
-    trios = [[d[n][0] for n in ("random", "perfect", estimator)] for d in p_k_by_neighbourhood(rows, (k,))]
+    return share_interval(p_k_by_neighbourhood(rows, (k,)), estimator)
+
+
+def share_interval(per: list[dict[str, list[float]]], estimator: str, i: int = 0) -> tuple[float, float]:
+    """`way_interval` of `p_k_by_neighbourhood`'s output, at its i-th k."""
+    trios = [[d[n][i] for n in ("random", "perfect", estimator)] for d in per]
     trios = [t for t in trios if not any(math.isnan(x) for x in t)]
     return group_bootstrap_interval(trios, _share_of_means)
 
