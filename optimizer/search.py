@@ -764,7 +764,8 @@ class _Search:
         elif c.invisible_ranker == "history":
             ops = [operator_of(info[i]["label"]) for i in blind]
             for i, op in zip(blind, ops, strict=True):  # logged: what ranked it (None: its operator not raced yet)
-                info[i]["operator_gain"] = float(np.mean(self.operator_gains[op])) if op in self.operator_gains else None
+                gains = self.operator_gains.get(op)
+                info[i]["operator_gain"] = float(np.mean(gains)) if gains else None
             blind = history_order(blind, ops, self.operator_gains, rng)
         else:
             from estimators import estimate

@@ -720,7 +720,7 @@ def test_history_share_races_the_operators_with_the_best_record(tmp_path):
         for i in pool:
             assert (cands[i]["operator_gain"] is not None) == (cands[i]["label"].split(":")[0] in raced)
 
-        def key(i: int) -> float:
+        def key(i: int, cands: list[dict] = cands) -> float:
             return -np.inf if cands[i]["operator_gain"] is None else -cands[i]["operator_gain"]
 
         chosen = [i for i, slot in zip(e["chosen"], e["slots"], strict=True) if slot == "invisible"]
