@@ -442,8 +442,8 @@ def invisible_to_is(rows: list[dict]) -> np.ndarray:
 
 
 def operator_of_row(row: dict) -> str:
-    """The operator that made a neighbour (`optimizer.mutations.operator_of` of its label; "" without one)."""
-    return row.get("label", "").split(":")[0]
+    """The operator that made a neighbour (from its label; "" without one)."""
+    return operator_of(row.get("label", ""))
 
 
 def operator_gain_predictions(rows: list[dict], estimator: str) -> np.ndarray:
