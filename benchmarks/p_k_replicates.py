@@ -92,6 +92,20 @@ def cell(value: float, interval: tuple[float, float]) -> str:
     return f"{te.fmt(100 * value, 0):>5} % {te._interval(interval, 100, 0):<11}"
 
 
+HARM_Z = 3  # a target is clearly harmful when its measured mean lies this many standard errors below the base's
+SIGN_ESTIMATORS = ("dwis", "rdwis", "dawis", "pdis")  # the D_WIS family and plain per-decision IS
+
+
+def false_gains(rows: list[dict], estimator: str) -> tuple[float, int]:
+    """(share of the clearly harmful targets importance sampling sees that `estimator` predicts as gains, their
+    count): measured mean below the base's mean by more than HARM_Z of the target's standard errors, predicted
+    above the base's mean. A ranker's top k is where such errors land."""
+    seen = [r for r, hidden in zip(rows, te.invisible_to_is(rows), strict=True) if not hidden]
+    harmful = [r for r in seen if r["measured_mean"] < r["base_mean"] - HARM_Z * r["measured_se"]]
+    gains = sum(r[f"{estimator}_pred"] > r["base_mean"] for r in harmful)
+    return (gains / len(harmful) if harmful else math.nan), len(harmful)
+
+
 def gap_cell(rows: list[dict], a: str, b: str = "dwis") -> str:
     gap = paired_difference(rows, a, b)
     return (f"{te.fmt(100 * gap[0], 0)} points {te._interval(gap[1], 100, 0)}"
@@ -144,6 +158,10 @@ def report(mission: str, dirs: list[Path]) -> str:
                      f"{first_unseen}..{len(replicates) - 1}, {len({r['base'] for r in unseen})} neighbourhoods, "
                      f"cross-fitted over their bases only): {cell(*held).strip()}: {verdict(*held)}; dwis there "
                      f"{cell(*held_out['dwis']).strip()}; {name} less dwis, paired: {gap_cell(unseen, name)}.")
+    harm = {e: false_gains(pooled, e) for e in SIGN_ESTIMATORS}
+    lines.append(f"- Clearly harmful targets predicted as gains (visible to IS, measured more than {HARM_Z} standard "
+                 f"errors below the base, {harm['dwis'][1]} pooled): "
+                 + ", ".join(f"{e} {te.fmt(100 * v, 0)} %" for e, (v, _) in harm.items()) + ".")
     if len(replicates) > 1:
         first = {e: each[0][e][0] for e in te.ESTIMATORS if not math.isnan(each[0][e][0])}
         chosen = max(first, key=first.get)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import shutil
 from pathlib import Path
 
@@ -68,3 +69,17 @@ def test_a_preregistered_ranking_is_tested_only_on_the_replicates_it_had_not_see
         assert f"10 neighbourhoods, cross-fitted over their bases only): {100 * te.way_to_perfect(table, name):.0f} %" \
             in line
         assert f"dwis there {100 * te.way_to_perfect(table, 'dwis'):.0f} %" in line
+
+
+def test_false_gains_count_clearly_harmful_visible_targets_predicted_as_gains():
+    def row(measured, se, pred):
+        return {"base": "a", "base_mean": 10.0, "measured_mean": measured, "measured_se": se,
+                **{f"{e}_pred": pred for e in te.ESTIMATORS}}
+
+    rows = [row(5.0, 1.0, 11.0),   # harmful (5 < 10 - 3), predicted a gain
+            row(5.0, 1.0, 9.0),    # harmful, predicted a loss
+            row(8.0, 1.0, 11.0),   # not clearly harmful (8 > 7)
+            row(2.0, 1.0, 10.0),   # harmful but invisible (prediction = base mean): not counted
+            row(12.0, 1.0, 11.0)]  # a gain
+    assert pkr.false_gains(rows, "dwis") == (0.5, 2)
+    assert math.isnan(pkr.false_gains(rows[2:3], "dwis")[0])
