@@ -34,7 +34,8 @@ Arms (--scale full: 2500 steps, 20 robots, --runs 10):
                       from a state full of transitions), turns-replace (cued-turns with --mix
                       cued-replace: at the state cap, a state makes way for a cued one), turns-history
                       (cued-turns with --invisible-ranker history: the invisible share by its
-                      operators' record in the search; defined after the twelfth run, not yet run)
+                      operators' record in the search) and turns-dawis (cued-turns ranked by dawis;
+                      both defined after the twelfth run, not yet run)
     aggregation, shelter: from random starts, 3 seeds, budget 1000: default, random, irace
     cued-open and cued-pi (the eighth run: --rank-by p-improve, cued-open also --share-pool open); cued-spread
     and cued-turns (the ninth run: --rank-by spread, and p-improve+spread; the tenth ran cued-turns in every
@@ -123,6 +124,10 @@ RANKER_OPTIONS: dict[str, dict[str, Any]] = {  # arm name -> SearchConfig option
     # cued-turns, its invisible share ranked by the operators' mean gain on the search's races so far (the local-search
     # reports' operator rankings, in a search: benchmarks/p_k_replicates.py)
     "turns-history": {"mix": "cued", "rank_by": "p-improve+spread", "invisible_ranker": "history"},
+    # cued-turns ranked by dawis: over 30 shelter neighbourhoods its top 3 beat dwis's by 45 points of the way from
+    # random to perfect [13, 126], and it predicts 7 % of clearly harmful changes as gains there, dwis 22 %
+    # (benchmarks/results/p_k_replicates_shelter.txt); ranker-dawis ran with the older default
+    "turns-dawis": {"mix": "cued", "rank_by": "p-improve+spread", "estimator": "dawis"},
 }
 RANKER_OPTIONS = {arm: {**PREVIOUS_MIX, **options} for arm, options in RANKER_OPTIONS.items()}
 # The loop of the first full run (up to commit bd1344d): visible candidates ranked by expected
@@ -164,7 +169,8 @@ FIFTH_RUN_ARMS = ("structural", "random-structural", "ranker-dawis", "visible1",
                   "cued", "random-cued", "cued-all",  # (the seventh run)
                   "cued-open", "cued-pi",  # (the eighth run)
                   "cued-spread", "cued-turns",  # (the ninth run)
-                  "cued-ops", "turns-swap", "turns-replace")  # (the eleventh run)
+                  "cued-ops", "turns-swap", "turns-replace",  # (the eleventh run)
+                  "turns-history", "turns-dawis")  # (defined after the twelfth: issue 10's p_3 analysis)
 SCALES = {
     "full": Scale(2500, 20, 10, 30, (
         Scenario("foraging-random", "foraging", 2000, 5, ("default", "random", "irace", "diverse", "random-diverse",
