@@ -411,6 +411,7 @@ def test_local_search_end_to_end(tiny):
     text = report.read_text()
     assert "(p_k.png)" in text and (report.parent / "p_k.png").exists()
     assert "| random |" in text and "| perfect |" in text
+    assert all(f"| {n} |" in text for n in te.OPERATOR_RANKINGS) and "The operator rankings (dwis+op" in text
     assert "a ranking by the true means (the oracle)" in text and "- p_3(8) at least 50% of the way" in text
     # the calibrated intervals are per operator family: one row per family present, in both tables
     calibrated = text[text.index("## Calibrated intervals"):text.index("For scale")]
