@@ -58,18 +58,22 @@ def load(dirs: list[Path]) -> list[list[dict]]:
     return out
 
 
-def shares(rows: list[dict]) -> dict[str, tuple[float, tuple[float, float]]]:
+def p3(rows: list[dict]) -> list[dict[str, list[float]]]:
+    """Every ranking's p_3 per neighbourhood (`te.p_k_by_neighbourhood` at k = K alone): what `shares` and
+    `paired_difference` read, computed once per set of rows."""
+    return te.p_k_by_neighbourhood(rows, (K,))
+
+
+def shares(per: list[dict[str, list[float]]]) -> dict[str, tuple[float, tuple[float, float]]]:
     """Every ranking's p_3 share of the way from random to perfect, and its 95% bootstrap interval over
-    neighbourhoods (the per-neighbourhood p_3 computed once for all of them)."""
-    per = te.p_k_by_neighbourhood(rows, (K,))
+    neighbourhoods, from `p3`'s output."""
     table = te.p_k_summary(per)  # its only k is K: way_to_perfect's k = 1 reads it
     return {n: (te.way_to_perfect(table, n, 1), te.share_interval(per, n)) for n in te.RANKINGS}
 
 
-def paired_difference(rows: list[dict], a: str, b: str) -> tuple[float, tuple[float, float]]:
+def paired_difference(per: list[dict[str, list[float]]], a: str, b: str) -> tuple[float, tuple[float, float]]:
     """Share of `a` less share of `b` (points of the way from random to perfect, as fractions), and its 95%
-    bootstrap interval, the neighbourhoods resampled together for both: two rankings compared."""
-    per = te.p_k_by_neighbourhood(rows, (K,))
+    bootstrap interval, the neighbourhoods resampled together for both: two rankings compared (`p3`'s output)."""
     quads = np.array([[d[n][0] for n in ("random", "perfect", a, b)] for d in per])
 
     def difference(x: np.ndarray) -> float:
@@ -106,8 +110,8 @@ def false_gains(rows: list[dict], estimator: str) -> tuple[float, int]:
     return (gains / len(harmful) if harmful else math.nan), len(harmful)
 
 
-def gap_cell(rows: list[dict], a: str, b: str = "dwis") -> str:
-    gap = paired_difference(rows, a, b)
+def gap_cell(per: list[dict[str, list[float]]], a: str, b: str = "dwis") -> str:
+    gap = paired_difference(per, a, b)
     return (f"{te.fmt(100 * gap[0], 0)} points {te._interval(gap[1], 100, 0)}"
             + (" (apart)" if gap[1][0] > 0 or gap[1][1] < 0 else " (not apart)"))
 
@@ -124,40 +128,40 @@ def report(mission: str, dirs: list[Path]) -> str:
     header = f"{'estimator':<9} " + " ".join(f"{'replicate ' + str(i):<19}" for i in range(len(dirs))) + " pooled"
     lines += [header, "-" * len(header)]
     ranked = (*te.ESTIMATORS, *te.OPERATOR_RANKINGS)
-    each, pooled_all = [shares(rows) for rows in replicates], shares(pooled)
-    per_replicate = {e: [s[e] for s in each] for e in ranked}
-    pooled_shares = {e: pooled_all[e] for e in ranked}
+    pooled_per = p3(pooled)
+    each, pooled_all = [shares(p3(rows)) for rows in replicates], shares(pooled_per)
     for e in ranked:
-        lines.append(f"{e:<9} " + " ".join(f"{cell(*s):<19}" for s in per_replicate[e]) + " " + cell(*pooled_shares[e])
+        lines.append(f"{e:<9} " + " ".join(f"{cell(*s[e]):<19}" for s in each) + " " + cell(*pooled_all[e])
                      + ("  (cross-fitted over bases: thesis_experiments.OPERATOR_RANKINGS)" if e in te.OPERATOR_RANKINGS
                         else ""))
     lines.append(f"{'visible':<9} " + " ".join(f"{cell(*s['visible']):<19}" for s in each) + " "
                  + cell(*pooled_all["visible"]) + "  (the IS-visible oracle, not an estimator)")
-    table = te.p_k_table(pooled, (1, 2, K))
-    random_p3, way = table["random"][K - 1][0], te.p_k_ceiling(pooled, K)[3]
+    table = te.p_k_summary(pooled_per)
+    random_p3, way = table["random"][0][0], te.p_k_ceiling(pooled, K)[3]
     hidden = te.best_invisible(pooled)
     lines += ["", f"Pooled over {sum(n)} neighbourhoods: mean p_3 of the random ranking {random_p3:.3f}, "
-              f"of the perfect one {table['perfect'][K - 1][0]:.3f}; an oracle of the true means, measured with the "
+              f"of the perfect one {table['perfect'][0][0]:.3f}; an oracle of the true means, measured with the "
               f"targets' noise (`estimators.p_k_noise_ceiling`), goes {100 * way:.0f} % of the way. The IS-visible "
               f"oracle ranks the targets importance sampling sees by their measured means and the others at the "
               f"base's mean (it knows the measured means, as the perfect ranking does); the best neighbour is "
               f"invisible in {hidden[0]} of {hidden[1]} neighbourhoods."]
-    dwis = pooled_shares["dwis"]
+    dwis = pooled_all["dwis"]
     lines.append(f"- dwis, the search's ranker (fixed before these data), pooled: {cell(*dwis).strip()}: "
                  f"{verdict(*dwis)}.")
     for a in ("dawis", *te.OPERATOR_RANKINGS):
-        lines.append(f"- {a} less dwis, paired over the pooled neighbourhoods: {gap_cell(pooled, a)}.")
+        lines.append(f"- {a} less dwis, paired over the pooled neighbourhoods: {gap_cell(pooled_per, a)}.")
     for name, first_unseen in PREREGISTERED.items():
         unseen = [r for rows in replicates[first_unseen:] for r in rows]
         if not unseen:
             lines.append(f"- Preregistered {name}: no replicate from {first_unseen} on yet, so no held-out test.")
             continue
-        held_out = shares(unseen)
+        unseen_per = p3(unseen)
+        held_out = shares(unseen_per)
         held = held_out[name]
         lines.append(f"- Preregistered {name}, held out (fixed before replicate {first_unseen}; replicates "
                      f"{first_unseen}..{len(replicates) - 1}, {len({r['base'] for r in unseen})} neighbourhoods, "
                      f"cross-fitted over their bases only): {cell(*held).strip()}: {verdict(*held)}; dwis there "
-                     f"{cell(*held_out['dwis']).strip()}; {name} less dwis, paired: {gap_cell(unseen, name)}.")
+                     f"{cell(*held_out['dwis']).strip()}; {name} less dwis, paired: {gap_cell(unseen_per, name)}.")
     harm = {e: false_gains(pooled, e) for e in SIGN_ESTIMATORS}
     lines.append(f"- Clearly harmful targets predicted as gains (visible to IS, measured more than {HARM_Z} standard "
                  f"errors below the base, {harm['dwis'][1]} pooled): "
@@ -166,10 +170,10 @@ def report(mission: str, dirs: list[Path]) -> str:
         first = {e: each[0][e][0] for e in te.ESTIMATORS if not math.isnan(each[0][e][0])}
         chosen = max(first, key=first.get)
         rest = [r for rows in replicates[1:] for r in rows]
-        held = shares(rest)[chosen]
+        held = shares(p3(rest))[chosen]
         lines.append(f"- Held out: {chosen}, the best on replicate 0 ({100 * first[chosen]:.0f} %), on the other "
                      f"replicates' {sum(n[1:])} neighbourhoods: {cell(*held).strip()}: {verdict(*held)}.")
-    defined = {e: s for e, s in pooled_shares.items() if e in te.ESTIMATORS and not math.isnan(s[0])}
+    defined = {e: pooled_all[e] for e in te.ESTIMATORS if not math.isnan(pooled_all[e][0])}
     best = max(defined, key=lambda e: defined[e][0])
     lines.append(f"- Best pooled (picked from {len(te.ESTIMATORS)} on these data, so it leans high): {best} "
                  f"{cell(*defined[best]).strip()}: {verdict(*defined[best])}.")

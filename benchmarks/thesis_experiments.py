@@ -593,7 +593,8 @@ def visible_sentence(rows: list[dict], table: dict[str, list[tuple[float, float,
 
 def operator_sentence(rows: list[dict], table: dict[str, list[tuple[float, float, int]]], k: int = 3) -> str:
     """What OPERATOR_RANKINGS are, and their shares at k (from `p_k_table(rows)`) beside their estimators'."""
-    cells = [f"{n} {fmt(100 * way_to_perfect(table, n, k), 0)} % {_interval(way_interval(rows, n, k), 100, 0)} "
+    per = p_k_by_neighbourhood(rows, (k,))  # once for both intervals
+    cells = [f"{n} {fmt(100 * way_to_perfect(table, n, k), 0)} % {_interval(share_interval(per, n), 100, 0)} "
              f"(plain {e} {fmt(100 * way_to_perfect(table, e, k), 0)} %)" for n, e in OPERATOR_RANKINGS.items()]
     return ("The operator rankings (dwis+op, dawis+op) rank what importance sampling sees by the estimator and the "
             "rest by the base's mean moved by their operator's mean relative gain on the other bases' "

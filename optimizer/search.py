@@ -303,14 +303,13 @@ def per_operator_order(candidates: list[int], operators: list[str], rng: np.rand
     return out
 
 
-def history_order(candidates: list[int], operators: list[str], gains: Mapping[str, Sequence[float]],
+def history_order(candidates: list[int], operators: list[str], mean_gain: Mapping[str, float],
                   rng: np.random.Generator) -> list[int]:
     """`candidates` best first by their operator's mean relative gain on the first race stage so far in this
-    search (`gains`: operator -> gains); operators not raced yet first of all (nothing is known: try them), and
-    equals in a random order."""
+    search (`mean_gain`: operator -> that mean, for the operators raced); operators not raced yet first of all
+    (nothing is known: try them), and equals in a random order."""
     def key(j: int) -> float:
-        seen = gains.get(operators[j])
-        return -math.inf if not seen else -float(np.mean(seen))
+        return -mean_gain.get(operators[j], math.inf)
 
     return [candidates[j] for j in sorted(rng.permutation(len(candidates)).tolist(), key=key)]
 
@@ -690,12 +689,11 @@ class _Search:
                 self._check_time()
             self._measure(alive, n, role)
             if stage == 0 and reference is not None:
-                self.track += [(e.predicted, float(np.mean(e.scores - reference[:n])))
-                               for e in alive if e.predicted is not None]
+                gain = [float(np.mean(e.scores - reference[:n])) for e in alive]
+                self.track += [(e.predicted, g) for e, g in zip(alive, gain, strict=True) if e.predicted is not None]
                 if (base := float(np.mean(reference[:n]))) != 0:
-                    for e in alive:
-                        self.operator_gains.setdefault(operator_of(e.label), []).append(
-                            float(np.mean(e.scores - reference[:n])) / abs(base))
+                    for e, g in zip(alive, gain, strict=True):
+                        self.operator_gains.setdefault(operator_of(e.label), []).append(g / abs(base))
             if n == c.runs:
                 break
             if reference is None:  # a population race: the leader is the reference; equal score vectors
@@ -763,10 +761,10 @@ class _Search:
             blind = per_operator_order(blind, [operator_of(info[i]["label"]) for i in blind], rng)
         elif c.invisible_ranker == "history":
             ops = [operator_of(info[i]["label"]) for i in blind]
+            means = {op: float(np.mean(g)) for op, g in self.operator_gains.items()}
             for i, op in zip(blind, ops, strict=True):  # logged: what ranked it (None: its operator not raced yet)
-                gains = self.operator_gains.get(op)
-                info[i]["operator_gain"] = float(np.mean(gains)) if gains else None
-            blind = history_order(blind, ops, self.operator_gains, rng)
+                info[i]["operator_gain"] = means.get(op)
+            blind = history_order(blind, ops, means, rng)
         else:
             from estimators import estimate
 

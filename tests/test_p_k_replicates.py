@@ -35,9 +35,9 @@ def test_a_duplicated_replicate_pools_to_the_same_shares_and_is_held_out_exactly
     assert f"neighbourhoods: {100 * shares[best]:.0f} % [" in text
     assert "Pooled over 20 neighbourhoods" in text
     # the paired difference is the difference of the two shares, and nothing between a ranking and itself
-    gap = pkr.paired_difference(rows, "dwis", "dawis")[0]
+    gap = pkr.paired_difference(pkr.p3(rows), "dwis", "dawis")[0]
     assert gap == pytest.approx(shares["dwis"] - shares["dawis"])
-    assert pkr.paired_difference(rows, "dwis", "dwis") == (0.0, (0.0, 0.0))
+    assert pkr.paired_difference(pkr.p3(rows), "dwis", "dwis") == (0.0, (0.0, 0.0))
 
 
 def test_a_missing_replicate_is_a_precise_error(tmp_path):

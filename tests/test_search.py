@@ -697,7 +697,8 @@ def test_history_order_puts_untried_operators_first_then_the_best_mean_gain(oper
     from optimizer.search import history_order
 
     pool = list(range(100, 100 + len(operators)))
-    order = history_order(pool, operators, gains, np.random.default_rng(seed))
+    order = history_order(pool, operators, {o: float(np.mean(g)) for o, g in gains.items()},
+                          np.random.default_rng(seed))
     assert sorted(order) == pool
     op = dict(zip(pool, operators, strict=True))
     keys = [-np.inf if op[i] not in gains else -np.mean(gains[op[i]]) for i in order]
