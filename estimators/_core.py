@@ -552,3 +552,19 @@ def estimate_improvement(nb: Neighbourhood, name: str, options: Mapping[str, Any
                                ess=st.ess,
                                flat=bool(np.all(np.abs(delta) <= 1e-9 * scale))))
     return out
+
+
+def decision_log_weights(logr: FloatArray, window: int | None) -> FloatArray:
+    """log w_{t-L+1:t} = sum of log rho_u over the last L steps up to t (all steps from 0 if L is None).
+
+    Zeros (log rho = -inf) are counted apart, so that window differences never meet inf - inf.
+    """
+    T = logr.shape[-1]
+    if window is None or window >= T:
+        return np.cumsum(logr, axis=-1)
+    zero = np.isneginf(logr)
+    csum = np.cumsum(np.where(zero, 0.0, logr), axis=-1)
+    czero = np.cumsum(zero, axis=-1, dtype=np.int32)
+    csum[..., window:] = csum[..., window:] - csum[..., :-window]
+    czero[..., window:] = czero[..., window:] - czero[..., :-window]
+    return np.where(czero > 0, -np.inf, csum)

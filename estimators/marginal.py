@@ -36,12 +36,12 @@ from estimators._core import (
     FloatArray,
     Neighbourhood,
     RunStats,
+    decision_log_weights,
     register_estimator,
     safe_div,
 )
 from estimators._envmodel import module_key
 from estimators.model_based import OBJECTIVES, final_objective, memo
-from estimators.per_decision import decision_log_weights
 
 BUCKET_PRIOR = 1.0  # pseudo-steps pulling a bucket's transition row (and reward cell) to all buckets pooled
 CHAIN_BYTES = 64e6  # memory for the stored distributions and values of one chunk of targets (bootstrap)

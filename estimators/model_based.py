@@ -32,6 +32,7 @@ from estimators._core import (
     FloatArray,
     Neighbourhood,
     RunStats,
+    decision_log_weights,
     register_estimator,
     run_mean,
     run_sum,
@@ -54,7 +55,6 @@ from estimators._envmodel import (
     module_table,
     start_measure,
 )
-from estimators.per_decision import decision_log_weights
 
 MODEL_OPTIONS: dict[str, Any] = {"reward": "auto", "prior": 5.0, "k_clip": 5, "memory": True, "warmup": 6,
                                  "objective": "auto"}

@@ -18,6 +18,7 @@ from estimators._core import (
     FloatArray,
     Neighbourhood,
     RunStats,
+    decision_log_weights,
     discounted_returns,
     episode_weight_stats,
     register_estimator,
@@ -48,22 +49,6 @@ def _rescale(value: FloatArray, log_scale: float) -> FloatArray:
     """value * exp(log_scale), with 0 staying 0 when the scale overflows (ordinary IS can be inf)."""
     with np.errstate(over="ignore"):
         return np.where(value == 0, 0.0, value * np.exp(log_scale))
-
-
-def decision_log_weights(logr: FloatArray, window: int | None) -> FloatArray:
-    """log w_{t-L+1:t} = sum of log rho_u over the last L steps up to t (all steps from 0 if L is None).
-
-    Zeros (log rho = -inf) are counted apart, so that window differences never meet inf - inf.
-    """
-    T = logr.shape[-1]
-    if window is None or window >= T:
-        return np.cumsum(logr, axis=-1)
-    zero = np.isneginf(logr)
-    csum = np.cumsum(np.where(zero, 0.0, logr), axis=-1)
-    czero = np.cumsum(zero, axis=-1, dtype=np.int32)
-    csum[..., window:] = csum[..., window:] - csum[..., :-window]
-    czero[..., window:] = czero[..., window:] - czero[..., :-window]
-    return np.where(czero > 0, -np.inf, csum)
 
 
 def _reward_steps(nb: Neighbourhood, reward: str) -> dict[str, Any]:

@@ -18,6 +18,7 @@ from estimators._core import (
     FloatArray,
     Neighbourhood,
     RunStats,
+    decision_log_weights,
     discounted_returns,
     episode_weight_stats,
     register_estimator,
@@ -146,6 +147,22 @@ def _record_log_weights(nb: Neighbourhood, rec: dict[str, Any], model: str, colu
     return lw
 
 
+def _record_window_log_weights(nb: Neighbourhood, rec: dict[str, Any], model: str, columns: slice,
+                               window: int) -> FloatArray:
+    """log of the per-decision product from each record over its next `window` decisions (at most to step
+    T-2), for the targets in `columns`: the decisions after a record's return has faded leave its weight."""
+    T, k_max = nb.T, rec["k_max"]
+    episode, t = rec["rec_row"] // k_max, rec["rec_t"]
+    ks = range(len(nb.targets))[columns]
+    lw = np.empty((t.size, len(ks)))
+    for j, k in enumerate(ks):
+        logr = nb.log_ratio(k, model)  # the initial-state factor sits at t = 0, as in the full product
+        logr[..., T - 1] = 0.0  # the last step is outside every D_WIS product
+        ahead = decision_log_weights(logr[..., ::-1], window)[..., ::-1]  # sum over u in [t, t + window)
+        lw[:, j] = ahead.reshape(nb.E * nb.N, T)[episode, t]
+    return lw
+
+
 def _group_sums(lw: FloatArray, values: FloatArray, rec: dict[str, Any]) -> tuple[FloatArray, ...]:
     """Per (run, state) group and target (columns of lw): sum w g and sum w with w = exp(lw - scale),
     each group's log scale, and per target the ESS of all the records' weights pooled.
@@ -185,11 +202,15 @@ def _dwis_like(nb: Neighbourhood, opts: Mapping[str, Any], ordinary: bool, by_re
     records = records.reshape(E, S)
     wis_es = np.zeros((K, E * S))
     ess_k = np.zeros(K)
-    chunk = max(1, int(4e6 // max(1, E * nb.N * rec["k_max"])))  # bound the (segments x targets) array
+    window = opts.get("window")
+    windowed = window is not None and window < nb.T - 1
+    rows = rec["g"].size if windowed else E * nb.N * rec["k_max"]
+    chunk = max(1, int(4e6 // max(1, rows)))  # bound the (records or segments x targets) array
     if rec["g"].size:
         for lo in range(0, K, chunk):
             cols = slice(lo, min(K, lo + chunk))
-            lw = _record_log_weights(nb, rec, opts["likelihood"], cols)
+            lw = (_record_window_log_weights(nb, rec, opts["likelihood"], cols, window) if windowed
+                  else _record_log_weights(nb, rec, opts["likelihood"], cols))
             sum_wg, sum_w, top, ess_k[cols] = _group_sums(lw, rec["g"], rec)
             if ordinary:  # sum rho g / record count: bring every group to one scale
                 best = top.max(axis=0, initial=-np.inf)
@@ -218,8 +239,9 @@ def _dwis_like(nb: Neighbourhood, opts: Mapping[str, Any], ordinary: bool, by_re
     return out
 
 
-@register_estimator("dwis", "D_WIS (thesis Alg. 1): per-state discounted returns, per-decision weights, WIS",
-                    {"gamma": 0.99}, needs_rewards=True)
+@register_estimator("dwis", "D_WIS (thesis Alg. 1): per-state discounted returns, per-decision weights, WIS "
+                    "(option window=L: each record weighted by its next L decisions only, not all to the episode's "
+                    "end)", {"gamma": 0.99, "window": None}, needs_rewards=True)
 def dwis(nb: Neighbourhood, opts: Mapping[str, Any]) -> list[RunStats]:
     return _dwis_like(nb, opts, ordinary=False)
 

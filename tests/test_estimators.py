@@ -57,7 +57,7 @@ def test_registry_describes_every_estimator():
         assert d["description"] and isinstance(d["options"], dict)
         assert d["common_options"]["likelihood"] == "automode"
     options = {d["name"]: d["options"] for d in list_estimators()}
-    assert options["dwis"] == {"gamma": 0.99} and options["dois"] == {"gamma": 0.99}
+    assert options["dwis"] == {"gamma": 0.99, "window": None} and options["dois"] == {"gamma": 0.99}
     assert options["ire"] == {"gamma": 0.98} and options["pdis"] == {"window": None}
 
 
@@ -114,7 +114,7 @@ def test_bad_window_and_states(synth):
     with pytest.raises(EstimatorError, match="window"):
         estimate("pdis", THREE, [THREE], synth, window=0)
     with pytest.raises(EstimatorError, match="no option 'window'"):
-        estimate("dwis", THREE, [THREE], synth, window=5)
+        estimate("dois", THREE, [THREE], synth, window=5)
     with pytest.raises(EstimatorError, match="states"):
         estimate("wis", THREE, [THREE], synth, states="some")
 
@@ -190,7 +190,7 @@ def test_identity_target_gives_the_naive_value(synth, name, likelihood):
 
 def test_identity_for_windowed_and_credit_variants(synth):
     naive = synth.mean_score
-    for name in ("pdis", "cwpdis"):
+    for name in ("pdis", "cwpdis", "dwis"):
         assert estimate(name, THREE, [THREE], synth, window=7)[0].value == pytest.approx(naive)
     for name in ("ois", "pwis", "pdis", "cwpdis"):
         assert estimate(name, THREE, [THREE], synth, reward="credit")[0].value == pytest.approx(naive)

@@ -85,6 +85,12 @@ def test_dwis_and_dois():
     # run averages: WIS(0) = 1.15, V(0) = 1.125, WIS(1) = 0.5, V(1) = 0.5
     # D_WIS = (1/2) * 3 * (1.15/1.125 + 1) = 91/30
     assert value("dwis", gamma=0.5) == pytest.approx(91 / 30)
+    # window=2: each record weighted by its own and the next decision only (to t = 3 at most).
+    #   run 0: A t=1 1.5*0.5 = 0.75, A t=2 0.5*1 = 0.5, B 2.25 and 2.25: WIS_0(0) = 7.25 / 5.75 = 29/23;
+    #   run 1 unchanged. WIS(0) = (29/23 + 1) / 2 = 26/23: D_WIS = 1.5 * (26/23 / 1.125 + 1) = 415/138
+    assert value("dwis", gamma=0.5, window=2) == pytest.approx(415 / 138)
+    # window=3 reaches t = 3 from every record here (the windowed path, 3 < T-1): the full product again
+    assert value("dwis", gamma=0.5, window=3) == pytest.approx(91 / 30)
     # rdwis: the ratios weighted by the states' records, 5 in state 0 (run 0: A, B at t=1, 2; run 1: D) and
     #   1 in state 1 (C): (1/2) * 3 * 2 * (5/6 * 1.15/1.125 + 1/6 * 1) = 55/18
     assert value("rdwis", gamma=0.5) == pytest.approx(55 / 18)
