@@ -192,7 +192,7 @@ def test_identity_for_windowed_and_credit_variants(synth):
     naive = synth.mean_score
     for name in ("pdis", "cwpdis", "dwis"):
         assert estimate(name, THREE, [THREE], synth, window=7)[0].value == pytest.approx(naive)
-    for name in ("ois", "pwis", "pdis", "cwpdis"):
+    for name in ("ois", "pwis", "pdis", "cwpdis", "dwis"):
         assert estimate(name, THREE, [THREE], synth, reward="credit")[0].value == pytest.approx(naive)
 
 

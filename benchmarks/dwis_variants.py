@@ -1,0 +1,182 @@
+"""Preregistered D_WIS variants against D_WIS, on every local-search replicate's neighbourhoods (p_3) and the
+prediction experiments' targets (within-base Spearman): issue 10, why D_WIS ranks shelter's neighbours worse
+than random.
+
+- `dwis window=300` ("dwis-w300"). D_WIS (the thesis's Algorithm 1, as the reference defines it) weights the
+  discounted return g_t of a rewarded step by the likelihood ratio of every decision from t to the episode's
+  end, some 2,500 steps, while g_t fades within a few hundred (gamma = 0.99). The decisions after the return
+  has faded leave its expectation unchanged, so their ratios only add variance, and with self-normalised
+  weights a heavy-tailed weight can turn a harmful change into a predicted gain (p_k_replicates.py's false
+  gains: shelter dwis 22 %, dawis 7 %). The window keeps decisions t .. t+L-1: biased where a decision more
+  than L steps before a reward changes it. L = 300 (gamma^300 = 0.049, the first L at which the return's
+  remaining weight is below 5 %), fixed from gamma in commit da78c53, before any replicate was scored with it.
+- `dwis reward=credit` ("dwis-credit"). With the reference's swarm reward r_t / N every robot's records carry
+  the whole swarm's return, weighted by that robot's own decisions alone: in shelter a robot far from the
+  shelter records the others' time inside it. The mission's per-robot credit (the robot inside the shelter,
+  the robot that delivered the item, the robot's share of the fuller spot) gives each robot's weight its own
+  return. Added after dwis-w300's shelter and aggregation results (which it does not change), before any
+  data of its own.
+
+No other setting of either is tried here, so every replicate is held out. The base traces come from each
+report's run directory (its RunStore), re-simulated on the report's seeds where missing (10 bases x 30 runs a
+replicate, 8 x 30 a prediction experiment; the simulator is deterministic, and `dwis` recomputed from them
+must equal the committed dwis_pred, which is checked); the targets' measured means are the committed
+results.csv's.
+
+    .venv/bin/python benchmarks/dwis_variants.py     # every mission; writes benchmarks/results/dwis_variants.txt
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import math
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from benchmarks import p_k_replicates as pkr  # noqa: E402
+from benchmarks import thesis_experiments as te  # noqa: E402
+from estimators import group_bootstrap_interval, p_k, p_k_perfect, p_k_random, within_spearman  # noqa: E402
+from estimators._core import Neighbourhood  # noqa: E402
+from optimizer.search import RunStore  # noqa: E402
+from sim import derive_seeds  # noqa: E402
+from sim.errors import PfsmError  # noqa: E402
+from sim.fsm import Variant, parse_fsm  # noqa: E402
+
+#: name -> dwis's options; each fixed before it saw any data (the module's docstring says when)
+VARIANTS = {"dwis-w300": {"window": 300}, "dwis-credit": {"reward": "credit"}}
+COMPARED = ("dwis", "dawis", "rdwis", "pdis")  # the D_WIS family and plain per-decision IS, from the CSV
+
+
+def run_dir(runs_root: Path, seed: int, mission: str) -> Path:
+    """Where a replicate's runs are: benchmarks/runs/thesis for --seed 0, thesis-seed<s> for the others."""
+    return runs_root / ("thesis" if seed == 0 else f"thesis-seed{seed}") / "full" / mission
+
+
+def variant_predictions(mission: str, report: Path, runs_root: Path, pool: ProcessPoolExecutor) -> list[dict]:
+    """The report's rows, each with every variant's <name>_pred (and dwis_check_pred, dwis recomputed from the
+    same traces)."""
+    plan = json.loads((report / "plan.json").read_text())
+    seed, scale = plan["config"]["seed"], te.SCALES["full"]
+    store = RunStore(run_dir(runs_root, seed, mission), mission, scale.steps, scale.robots)
+    try:
+        m = te.Measurer(store, derive_seeds(seed, scale.runs), pool)
+        m.ensure([b["fsm"] for b in plan["bases"]], True, f"{report.name} bases")
+        rows = te.read_csv(report / "results.csv")
+        by_target = {(r["base"], r["kind"], r["target"]): r for r in rows}  # target: its index in its kind
+        for b in plan["bases"]:
+            base, traces = parse_fsm(b["fsm"], max_states=None), m.traces(b["fsm"])
+            for kind in dict.fromkeys(t["kind"] for t in b["targets"]):
+                ts = [t for t in b["targets"] if t["kind"] == kind]
+                nb = Neighbourhood(base, [Variant(parse_fsm(t["fsm"], max_states=None), tuple(t["state_map"]),
+                                                  t["label"]) for t in ts], traces)
+                for label, options in (("dwis_check", {}), *VARIANTS.items()):
+                    for i, pred in enumerate(nb.estimate("dwis", **options)):
+                        by_target[(b["name"], kind, i)][f"{label}_pred"] = pred.value
+    finally:
+        store.close()
+    check = max(abs(r["dwis_check_pred"] - r["dwis_pred"]) / max(abs(r["dwis_pred"]), 1e-12) for r in rows)
+    if check > 1e-5:  # results.csv holds 6 significant digits
+        raise PfsmError(f"{report}: dwis recomputed from the traces differs from results.csv by {check:.1e} "
+                        f"(relative): not the report's traces")
+    return rows
+
+
+def spearman_lines(rows: list[dict], names: tuple[str, ...]) -> list[str]:
+    """Per kind: each ranking's mean within-base Spearman with its bootstrap interval over bases, and each
+    variant's difference from dwis paired over the same bases."""
+    lines = []
+    for kind in te.kinds_of(rows):
+        sel = [r for r in rows if r["kind"] == kind]
+        groups = [r["base"] for r in sel]
+        values = {n: within_spearman(te._col(sel, "measured_mean"), te._col(sel, f"{n}_pred"), groups) for n in names}
+        cells = []
+        for n in names:
+            v = list(values[n].values())
+            cells.append(f"{n} {te.fmt(np.mean(v) if v else math.nan)} "
+                         f"{te._interval(group_bootstrap_interval(v))} ({len(v)})")
+        for v in VARIANTS:
+            both = [values[v][g] - values["dwis"][g] for g in values[v] if g in values["dwis"]]
+            cells.append(f"{v} less dwis {te.fmt(np.mean(both) if both else math.nan)} "
+                         f"{te._interval(group_bootstrap_interval(both))} over {len(both)} bases")
+        lines.append(f"{kind:<12} " + "; ".join(cells))
+    return lines
+
+
+def p3_table(rows: list[dict], names: tuple[str, ...]) -> list[dict[str, list[float]]]:
+    """Per neighbourhood: random, perfect and each ranking's p_3, in p_k_replicates' form."""
+    out = []
+    for base in dict.fromkeys(r["base"] for r in rows):
+        sel = [r for r in rows if r["base"] == base]
+        j0, J = sel[0]["base_mean"], np.array([r["measured_mean"] for r in sel])
+        if not j0 > 0:
+            continue
+        per = {"random": [p_k_random(j0, J, pkr.K)], "perfect": [p_k_perfect(j0, J, pkr.K)]}
+        for n in names:
+            P = np.array([r[f"{n}_pred"] for r in sel])
+            per[n] = [p_k(j0, J, np.where(np.isnan(P), -np.inf, P), pkr.K)]  # undefined ranks last, as in te
+        out.append(per)
+    return out
+
+
+def main(argv: list[str] | None = None) -> Path:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--missions", nargs="+", choices=te.MISSIONS, default=list(te.MISSIONS))
+    ap.add_argument("--runs-root", type=Path, default=ROOT / "benchmarks/runs")
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--out", type=Path, default=ROOT / "benchmarks/results/dwis_variants.txt")
+    args = ap.parse_args(argv)
+    started = time.time()
+    names = (*VARIANTS, *COMPARED)
+    lines = [f"Preregistered D_WIS variants against D_WIS ({datetime.date.today()}; benchmarks/dwis_variants.py; "
+             f"every replicate held out): " + ", ".join(f"{n} = dwis {o}" for n, o in VARIANTS.items()), "",
+             "Cells: share of the way from the random ranking to the perfect one of the mean p_3, in %, with its 95% "
+             "percentile-bootstrap interval over neighbourhoods; differences paired over the same neighbourhoods.",
+             ""]
+    with ProcessPoolExecutor(args.workers) as pool:
+        for mission in args.missions:
+            first = len(lines)
+            replicates = [[{**r, "base": f"{r['base']}@{i}"} for r in variant_predictions(mission, d, args.runs_root,
+                                                                                       pool)]
+                          for i, d in enumerate(pkr.replicate_dirs(mission))]
+            pooled = [r for rows in replicates for r in rows]
+            lines.append(f"## {mission}: {len(replicates)} replicates, "
+                         f"{len({r['base'] for r in pooled})} neighbourhoods")
+            for label, rows in [*((f"replicate {i}", r) for i, r in enumerate(replicates)), ("pooled", pooled)]:
+                per = p3_table(rows, names)
+                cells = [f"{n} {pkr.cell(*pkr.paired_difference(per, n, 'random')).strip()}" for n in names]
+                lines.append(f"{label:<12} " + "; ".join(cells))
+            per = p3_table(pooled, names)
+            for v in VARIANTS:
+                lines += [f"- {v} less {other}, pooled: {pkr.gap_cell(per, v, other)}" for other in COMPARED]
+            harm = {n: pkr.false_gains(pooled, n) for n in names}
+            lines.append(f"- Clearly harmful visible targets predicted as gains ({harm['dwis'][1]}): "
+                         + ", ".join(f"{n} {te.fmt(100 * v, 0)} %" for n, (v, _) in harm.items()))
+            lines += [f"- {v} against the target (50 % of the way): "
+                      f"{pkr.verdict(*pkr.paired_difference(per, v, 'random'))}" for v in VARIANTS]
+            lines.append("")
+            prediction = ROOT / "docs/results" / f"prediction-{mission}"
+            if (prediction / "results.csv").is_file():
+                rows = variant_predictions(mission, prediction, args.runs_root, pool)
+                lines += [f"### {mission} prediction experiment: within-base Spearman per kind, 95% bootstrap "
+                          f"interval over bases (bases counted)", *spearman_lines(rows, names), ""]
+            print("\n".join(lines[first:]), flush=True)
+    lines.append(f"Wall time {time.time() - started:.0f} s (re-simulated base runs included).")
+    args.out.write_text("\n".join(lines) + "\n")
+    return args.out
+
+
+if __name__ == "__main__":
+    try:
+        main()
+    except PfsmError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        sys.exit(2)

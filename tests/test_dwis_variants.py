@@ -1,0 +1,31 @@
+"""benchmarks/dwis_variants.py: its p_3 table agrees with the local-search reports' (no simulation)."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import pytest
+
+from benchmarks import dwis_variants as dv
+from benchmarks import thesis_experiments as te
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+@pytest.mark.parametrize("mission", ["shelter", "foraging"])
+def test_p3_table_matches_the_reports_p_k(mission):
+    rows = te.read_csv(ROOT / "docs/results" / f"local-search-{mission}" / "results.csv")
+    mine = dv.p3_table(rows, ("dwis", "pdis"))
+    theirs = te.p_k_by_neighbourhood(rows, (3,))
+    assert len(mine) == len(theirs) == 10
+    for a, b in zip(mine, theirs, strict=True):
+        for name in ("random", "perfect", "dwis", "pdis"):
+            assert a[name][0] == pytest.approx(b[name][0]) or (math.isnan(a[name][0]) and math.isnan(b[name][0]))
+
+
+def test_every_variant_is_a_dwis_option_set():
+    from estimators import list_estimators
+    options = {e["name"]: {**e["options"], **e["common_options"]} for e in list_estimators()}["dwis"]
+    for opts in dv.VARIANTS.values():
+        assert set(opts) <= set(options)
