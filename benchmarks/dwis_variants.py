@@ -16,8 +16,17 @@ than random.
   the robot that delivered the item, the robot's share of the fuller spot) gives each robot's weight its own
   return. Added after dwis-w300's shelter and aggregation results (which it does not change), before any
   data of its own.
+- `dwis impossible=lower` ("dwis-lower"). Among shelter's clearly harmful targets that dwis predicts as gains,
+  many are predicted at the base's mean to a fraction of a percent, with weights near 1 on nearly every
+  record: changes (a transition re-routed, an initial state moved) whose new behaviour the base's robots
+  seldom reach. A record whose future holds a decision the target cannot take gets weight 0 and drops out of
+  D_WIS's self-normalised mean, so the records that never met the change speak for the ones that did. Here
+  such a record keeps the weight of its decisions before the impossible one and carries the return it
+  collected before it: rewards being >= 0, a lower bound. Motivated by replicates 0-2 of every mission
+  (seen), so its values there are not a test; fixed before replicate 3 of shelter was simulated, which is
+  its held-out test (HELD_OUT_FROM).
 
-No other setting of either is tried here, so every replicate is held out. The base traces come from each
+No other setting of any is tried here. The base traces come from each
 report's run directory (its RunStore), re-simulated on the report's seeds where missing (10 bases x 30 runs a
 replicate, 8 x 30 a prediction experiment; the simulator is deterministic, and `dwis` recomputed from them
 must equal the committed dwis_pred, which is checked); the targets' measured means are the committed
@@ -52,7 +61,9 @@ from sim.errors import PfsmError  # noqa: E402
 from sim.fsm import Variant, parse_fsm  # noqa: E402
 
 #: name -> dwis's options; each fixed before it saw any data (the module's docstring says when)
-VARIANTS = {"dwis-w300": {"window": 300}, "dwis-credit": {"reward": "credit"}}
+VARIANTS = {"dwis-w300": {"window": 300}, "dwis-credit": {"reward": "credit"}, "dwis-lower": {"impossible": "lower"}}
+#: name -> the first replicate it had not seen: its held-out test is on the replicates from there on
+HELD_OUT_FROM = {"dwis-w300": 0, "dwis-credit": 0, "dwis-lower": 3}
 COMPARED = ("dwis", "dawis", "rdwis", "pdis")  # the D_WIS family and plain per-decision IS, from the CSV
 
 
@@ -137,7 +148,8 @@ def main(argv: list[str] | None = None) -> Path:
     started = time.time()
     names = (*VARIANTS, *COMPARED)
     lines = [f"Preregistered D_WIS variants against D_WIS ({datetime.date.today()}; benchmarks/dwis_variants.py; "
-             f"every replicate held out): " + ", ".join(f"{n} = dwis {o}" for n, o in VARIANTS.items()), "",
+             f"held out from replicate {HELD_OUT_FROM}): "
+             + ", ".join(f"{n} = dwis {o}" for n, o in VARIANTS.items()), "",
              "Cells: share of the way from the random ranking to the perfect one of the mean p_3, in %, with its 95% "
              "percentile-bootstrap interval over neighbourhoods; differences paired over the same neighbourhoods.",
              ""]
@@ -162,6 +174,18 @@ def main(argv: list[str] | None = None) -> Path:
                          + ", ".join(f"{n} {te.fmt(100 * v, 0)} %" for n, (v, _) in harm.items()))
             lines += [f"- {v} against the target (50 % of the way): "
                       f"{pkr.verdict(*pkr.paired_difference(per, v, 'random'))}" for v in VARIANTS]
+            for v, first_unseen in HELD_OUT_FROM.items():
+                unseen = [r for rows in replicates[first_unseen:] for r in rows]
+                if first_unseen == 0 or not unseen:
+                    lines.append(f"- {v}: " + ("every replicate above is held out" if first_unseen == 0 else
+                                               f"no replicate from {first_unseen} on yet, so no held-out test"))
+                    continue
+                held = p3_table(unseen, names)
+                lines.append(f"- {v} held out (replicates {first_unseen}..{len(replicates) - 1}, "
+                             f"{len({r['base'] for r in unseen})} neighbourhoods): "
+                             f"{pkr.cell(*pkr.paired_difference(held, v, 'random')).strip()}; dwis there "
+                             f"{pkr.cell(*pkr.paired_difference(held, 'dwis', 'random')).strip()}; less dwis "
+                             f"{pkr.gap_cell(held, v)}; less dawis {pkr.gap_cell(held, v, 'dawis')}")
             lines.append("")
             prediction = ROOT / "docs/results" / f"prediction-{mission}"
             if (prediction / "results.csv").is_file():

@@ -18,7 +18,6 @@ from estimators._core import (
     FloatArray,
     Neighbourhood,
     RunStats,
-    decision_log_weights,
     discounted_returns,
     episode_weight_stats,
     register_estimator,
@@ -128,7 +127,7 @@ def _dwis_records(nb: Neighbourhood, gamma: float, reward: str) -> dict[str, Any
         V = np.zeros(nb.E * nb.S)
         if group.size:
             V[groups] = np.add.reduceat(rec_g, starts) / count
-        return {"key": ("dwis_rows", reward), "rows": rows, "k_max": k_max, "rec_row": rec_row,
+        return {"key": ("dwis_rows", reward), "rows": rows, "k_max": k_max, "rec_row": rec_row, "returns": g,
                 "rec_t": rec_t, "g": rec_g, "starts": starts, "groups": groups, "count": count,
                 "sizes": np.diff(np.r_[starts, group.size]), "V": V.reshape(nb.E, nb.S)}
     return nb.cached(("dwis_records", gamma, reward), make)
@@ -147,20 +146,45 @@ def _record_log_weights(nb: Neighbourhood, rec: dict[str, Any], model: str, colu
     return lw
 
 
-def _record_window_log_weights(nb: Neighbourhood, rec: dict[str, Any], model: str, columns: slice,
-                               window: int) -> FloatArray:
-    """log of the per-decision product from each record over its next `window` decisions (at most to step
-    T-2), for the targets in `columns`: the decisions after a record's return has faded leave its weight."""
-    T, k_max = nb.T, rec["k_max"]
+def _record_forward_weights(nb: Neighbourhood, rec: dict[str, Any], model: str, columns: slice, window: int | None,
+                            impossible: str, gamma: float) -> tuple[FloatArray, FloatArray]:
+    """Per record and target in `columns`: the log of its ratios' product over decisions t .. end-1, end =
+    min(t + window, T-1), and the value it carries.
+
+    impossible="drop" (the reference): a decision the target cannot take zeroes the product, and the record
+    drops out of the weighted mean; its value is its return g_t. "lower": the product stops before the
+    record's first impossible decision u, and the record carries the discounted return collected before u.
+    Rewards being >= 0, that is a lower bound on its return under the target, where "drop" would let the
+    records that never met the change speak for the ones that did.
+    """
+    T, k_max, N = nb.T, rec["k_max"], nb.N
     episode, t = rec["rec_row"] // k_max, rec["rec_t"]
+    end = np.minimum(t + (T if window is None else window), T - 1)
+    g = rec["returns"]  # (runs, 1 | robots, T-1)
+    g_rows = g.reshape(-1, T - 1)
+    g_row = (episode // N) * g.shape[1] + np.minimum(episode % N, g.shape[1] - 1)
+    steps = np.arange(T)
     ks = range(len(nb.targets))[columns]
-    lw = np.empty((t.size, len(ks)))
+    lw, values = np.empty((t.size, len(ks))), np.empty((t.size, len(ks)))
     for j, k in enumerate(ks):
-        logr = nb.log_ratio(k, model)  # the initial-state factor sits at t = 0, as in the full product
-        logr[..., T - 1] = 0.0  # the last step is outside every D_WIS product
-        ahead = decision_log_weights(logr[..., ::-1], window)[..., ::-1]  # sum over u in [t, t + window)
-        lw[:, j] = ahead.reshape(nb.E * nb.N, T)[episode, t]
-    return lw
+        logr = nb.log_ratio(k, model).reshape(-1, T)  # the initial-state factor sits at t = 0, as in the full product
+        logr[:, T - 1] = 0.0  # the last step is outside every D_WIS product
+        zero = np.isneginf(logr)
+        csum = np.zeros((logr.shape[0], T + 1))
+        np.cumsum(np.where(zero, 0.0, logr), axis=1, out=csum[:, 1:])
+        if impossible == "lower":
+            first_zero = np.minimum.accumulate(np.where(zero, steps, T)[:, ::-1], axis=1)[:, ::-1]
+            stop = np.minimum(end, first_zero[episode, t])
+            lw[:, j] = csum[episode, stop] - csum[episode, t]
+            after = np.where(stop < T - 1, g_rows[g_row, np.minimum(stop, T - 2)], 0.0)
+            values[:, j] = g_rows[g_row, t] - gamma ** (stop - t) * after
+        else:
+            zeros = np.zeros((logr.shape[0], T + 1), dtype=np.int32)
+            np.cumsum(zero, axis=1, out=zeros[:, 1:])
+            hit = zeros[episode, end] > zeros[episode, t]
+            lw[:, j] = np.where(hit, -np.inf, csum[episode, end] - csum[episode, t])
+            values[:, j] = rec["g"]
+    return lw, values
 
 
 def _group_sums(lw: FloatArray, values: FloatArray, rec: dict[str, Any]) -> tuple[FloatArray, ...]:
@@ -181,7 +205,7 @@ def _group_sums(lw: FloatArray, values: FloatArray, rec: dict[str, Any]) -> tupl
         top = np.maximum.reduceat(lw, starts, axis=0)
         w = np.exp(lw - np.repeat(np.where(np.isfinite(top), top, 0.0), rec["sizes"], axis=0))
         scale = top
-    sum_wg = np.add.reduceat(w * values[:, None], starts, axis=0)
+    sum_wg = np.add.reduceat(w * (values if values.ndim == 2 else values[:, None]), starts, axis=0)
     sum_w = np.add.reduceat(w, starts, axis=0)
     sum_w2 = np.add.reduceat(np.square(w, out=w), starts, axis=0)
     with np.errstate(invalid="ignore"):
@@ -202,16 +226,19 @@ def _dwis_like(nb: Neighbourhood, opts: Mapping[str, Any], ordinary: bool, by_re
     records = records.reshape(E, S)
     wis_es = np.zeros((K, E * S))
     ess_k = np.zeros(K)
-    window = opts.get("window")
-    windowed = window is not None and window < nb.T - 1
-    rows = rec["g"].size if windowed else E * nb.N * rec["k_max"]
+    window, impossible = opts.get("window"), opts.get("impossible", "drop")
+    forward = impossible == "lower" or (window is not None and window < nb.T - 1)  # per record, not per segment
+    rows = rec["g"].size if forward else E * nb.N * rec["k_max"]
     chunk = max(1, int(4e6 // max(1, rows)))  # bound the (records or segments x targets) array
     if rec["g"].size:
         for lo in range(0, K, chunk):
             cols = slice(lo, min(K, lo + chunk))
-            lw = (_record_window_log_weights(nb, rec, opts["likelihood"], cols, window) if windowed
-                  else _record_log_weights(nb, rec, opts["likelihood"], cols))
-            sum_wg, sum_w, top, ess_k[cols] = _group_sums(lw, rec["g"], rec)
+            if forward:
+                lw, values = _record_forward_weights(nb, rec, opts["likelihood"], cols, window, impossible,
+                                                     float(opts["gamma"]))
+            else:
+                lw, values = _record_log_weights(nb, rec, opts["likelihood"], cols), rec["g"]
+            sum_wg, sum_w, top, ess_k[cols] = _group_sums(lw, values, rec)
             if ordinary:  # sum rho g / record count: bring every group to one scale
                 best = top.max(axis=0, initial=-np.inf)
                 with np.errstate(over="ignore", invalid="ignore"):
@@ -241,7 +268,9 @@ def _dwis_like(nb: Neighbourhood, opts: Mapping[str, Any], ordinary: bool, by_re
 
 @register_estimator("dwis", "D_WIS (thesis Alg. 1): per-state discounted returns, per-decision weights, WIS "
                     "(option window=L: each record weighted by its next L decisions only, not all to the episode's "
-                    "end)", {"gamma": 0.99, "window": None}, needs_rewards=True)
+                    "end; impossible='lower': a record the target cannot follow keeps the return it collected "
+                    "before the impossible decision, instead of dropping out)",
+                    {"gamma": 0.99, "window": None, "impossible": "drop"}, needs_rewards=True)
 def dwis(nb: Neighbourhood, opts: Mapping[str, Any]) -> list[RunStats]:
     return _dwis_like(nb, opts, ordinary=False)
 

@@ -57,7 +57,8 @@ def test_registry_describes_every_estimator():
         assert d["description"] and isinstance(d["options"], dict)
         assert d["common_options"]["likelihood"] == "automode"
     options = {d["name"]: d["options"] for d in list_estimators()}
-    assert options["dwis"] == {"gamma": 0.99, "window": None} and options["dois"] == {"gamma": 0.99}
+    assert options["dwis"] == {"gamma": 0.99, "window": None, "impossible": "drop"}
+    assert options["dois"] == {"gamma": 0.99}
     assert options["ire"] == {"gamma": 0.98} and options["pdis"] == {"window": None}
 
 
@@ -115,6 +116,8 @@ def test_bad_window_and_states(synth):
         estimate("pdis", THREE, [THREE], synth, window=0)
     with pytest.raises(EstimatorError, match="no option 'window'"):
         estimate("dois", THREE, [THREE], synth, window=5)
+    with pytest.raises(EstimatorError, match="impossible='skip': expected 'drop' or 'lower'"):
+        estimate("dwis", THREE, [THREE], synth, impossible="skip")
     with pytest.raises(EstimatorError, match="states"):
         estimate("wis", THREE, [THREE], synth, states="some")
 

@@ -99,6 +99,23 @@ def test_dwis_and_dois():
     assert value("dois", gamma=0.5) == pytest.approx(1.5 * (1.3671875 / 1.125 + 1.0))
 
 
+def test_dwis_with_impossible_decisions():
+    # pi0 never leaves state 0 (beta 0): stay 1/0.5 = 2, move 0 -> 1 impossible; state 1 unchanged. gamma = 0.5.
+    # drop (the reference): A's records (t=1, 2) meet A's move at t=2: weight 0; B: 2^3 = 8 and 2^2 = 4.
+    #   WIS_0(0) = (8*1.5 + 4*1) / 12 = 4/3; run 1: C (state 1) weight 1, D (state 0) moves at t=3: weight 0,
+    #   so WIS_1(0) = 0. WIS(0) = 2/3, WIS(1) = 0.5: D_WIS = 1.5 * (2/3 / 1.125 + 1) = 43/18
+    # lower: A t=1 keeps the decision before the move (weight 2) and the reward before it (g1 - 0.5 g2 = 1);
+    #   A t=2 weight 1, value 0; B unchanged: WIS_0(0) = (2*1 + 0 + 8*1.5 + 4*1) / 15 = 1.2; D t=3 weight 1,
+    #   value 0: WIS_1(0) = 0. WIS(0) = 0.6: D_WIS = 1.5 * (0.6 / 1.125 + 1) = 2.3
+    pi0 = parse_fsm("--nstates 2 --s0 1 --n0 1 --n0x0 0 --c0x0 5 --p0x0 0 --s1 1 --n1 1 --n1x0 0 --c1x0 5 "
+                    "--p1x0 0.5")
+    assert value("dwis", target=pi0, gamma=0.5) == pytest.approx(43 / 18)
+    assert value("dwis", target=pi0, gamma=0.5, impossible="lower") == pytest.approx(2.3)
+    # without impossible decisions, lower is the reference
+    assert value("dwis", gamma=0.5, impossible="lower") == pytest.approx(91 / 30)
+    assert value("dwis", gamma=0.5, window=2, impossible="lower") == pytest.approx(415 / 138)
+
+
 def test_ire_state_removal():
     # gamma = 0.5, remove state 1. Credits from the rewarded step back through its segment:
     # run 0: rewarded t=1, t=2 -> credits t0 .5, t1 1, t2 1 (all state 0, both robots);
