@@ -32,7 +32,7 @@ replicate, 8 x 30 a prediction experiment; the simulator is deterministic, and `
 must equal the committed dwis_pred, which is checked); the targets' measured means are the committed
 results.csv's.
 
-    .venv/bin/python benchmarks/dwis_variants.py     # every mission; writes benchmarks/results/dwis_variants.txt
+    .venv/bin/python benchmarks/dwis_variants.py   # writes benchmarks/results/dwis_variants_<mission>.txt
 """
 
 from __future__ import annotations
@@ -143,11 +143,11 @@ def main(argv: list[str] | None = None) -> Path:
     ap.add_argument("--missions", nargs="+", choices=te.MISSIONS, default=list(te.MISSIONS))
     ap.add_argument("--runs-root", type=Path, default=ROOT / "benchmarks/runs")
     ap.add_argument("--workers", type=int, default=2)
-    ap.add_argument("--out", type=Path, default=ROOT / "benchmarks/results/dwis_variants.txt")
+    ap.add_argument("--out-dir", type=Path, default=ROOT / "benchmarks/results",
+                    help="writes dwis_variants_<mission>.txt there")
     args = ap.parse_args(argv)
-    started = time.time()
     names = (*VARIANTS, *COMPARED)
-    lines = [f"Preregistered D_WIS variants against D_WIS ({datetime.date.today()}; benchmarks/dwis_variants.py; "
+    header = [f"Preregistered D_WIS variants against D_WIS ({datetime.date.today()}; benchmarks/dwis_variants.py; "
              f"held out from replicate {HELD_OUT_FROM}): "
              + ", ".join(f"{n} = dwis {o}" for n, o in VARIANTS.items()), "",
              "Cells: share of the way from the random ranking to the perfect one of the mean p_3, in %, with its 95% "
@@ -155,7 +155,7 @@ def main(argv: list[str] | None = None) -> Path:
              ""]
     with ProcessPoolExecutor(args.workers) as pool:
         for mission in args.missions:
-            first = len(lines)
+            started, lines = time.time(), list(header)
             replicates = [[{**r, "base": f"{r['base']}@{i}"} for r in variant_predictions(mission, d, args.runs_root,
                                                                                        pool)]
                           for i, d in enumerate(pkr.replicate_dirs(mission))]
@@ -192,10 +192,11 @@ def main(argv: list[str] | None = None) -> Path:
                 rows = variant_predictions(mission, prediction, args.runs_root, pool)
                 lines += [f"### {mission} prediction experiment: within-base Spearman per kind, 95% bootstrap "
                           f"interval over bases (bases counted)", *spearman_lines(rows, names), ""]
-            print("\n".join(lines[first:]), flush=True)
-    lines.append(f"Wall time {time.time() - started:.0f} s (re-simulated base runs included).")
-    args.out.write_text("\n".join(lines) + "\n")
-    return args.out
+            lines.append(f"Wall time {time.time() - started:.0f} s (re-simulated base runs included).")
+            out = args.out_dir / f"dwis_variants_{mission}.txt"
+            out.write_text("\n".join(lines) + "\n")
+            print("\n".join(lines), flush=True)
+    return args.out_dir
 
 
 if __name__ == "__main__":

@@ -404,8 +404,8 @@ def test_bad_configurations():
         SearchConfig.from_dict({"budgett": 3})
     with pytest.raises(PfsmError, match="--estimator 'dwiss': known are"):
         SearchConfig(estimator="dwiss")
-    with pytest.raises(PfsmError, match="estimator dwis has no option window"):
-        SearchConfig(estimator="dwis", estimator_options={"window": 3})
+    with pytest.raises(PfsmError, match="estimator dwis has no option windows"):
+        SearchConfig(estimator="dwis", estimator_options={"windows": 3})
     with pytest.raises(PfsmError, match="ranker 'random' takes no estimator options"):
         SearchConfig(estimator="random", estimator_options={"gamma": 0.5})
 
