@@ -25,6 +25,11 @@ than random.
   collected before it: rewards being >= 0, a lower bound. Motivated by replicates 0-2 of every mission
   (seen), so its values there are not a test; fixed before replicate 3 of shelter was simulated, which is
   its held-out test (HELD_OUT_FROM).
+- `dwis window=100` ("dwis-w100"). dwis-w300 moved shelter's false gains from 22 % to 16 % only, while
+  dawis and pdis, which weight each reward by the decisions before it, are at 7 and 4 %: most of a dense
+  shelter return lies in its first tens of steps. L = 100 = 1 / (1 - gamma), the mean horizon of the
+  discount. Chosen after seeing dwis-w300 on replicates 0-2 (so its values there are not a test), fixed
+  before replicate 3 of shelter existed: that is its held-out test.
 
 No other setting of any is tried here. The base traces come from each
 report's run directory (its RunStore), re-simulated on the report's seeds where missing (10 bases x 30 runs a
@@ -61,9 +66,10 @@ from sim.errors import PfsmError  # noqa: E402
 from sim.fsm import Variant, parse_fsm  # noqa: E402
 
 #: name -> dwis's options; each fixed before it saw any data (the module's docstring says when)
-VARIANTS = {"dwis-w300": {"window": 300}, "dwis-credit": {"reward": "credit"}, "dwis-lower": {"impossible": "lower"}}
+VARIANTS = {"dwis-w300": {"window": 300}, "dwis-credit": {"reward": "credit"}, "dwis-lower": {"impossible": "lower"},
+            "dwis-w100": {"window": 100}}
 #: name -> the first replicate it had not seen: its held-out test is on the replicates from there on
-HELD_OUT_FROM = {"dwis-w300": 0, "dwis-credit": 0, "dwis-lower": 3}
+HELD_OUT_FROM = {"dwis-w300": 0, "dwis-credit": 0, "dwis-lower": 3, "dwis-w100": 3}
 COMPARED = ("dwis", "dawis", "rdwis", "pdis")  # the D_WIS family and plain per-decision IS, from the CSV
 
 
