@@ -22,6 +22,7 @@ from estimators._core import (
     Neighbourhood,
     Prediction,
     RunStats,
+    check_options,
     estimate_improvement,
     list_estimators,
     register_estimator,
@@ -72,7 +73,7 @@ def rank(name: str, behaviour: FSM | None, targets: Sequence[FSM | Variant], tra
     return sorted(range(len(values)), key=lambda k: -values[k])
 
 
-__all__ = ["estimate", "improvement", "Improvement", "rank", "list_estimators", "register_estimator",
+__all__ = ["estimate", "improvement", "Improvement", "rank", "list_estimators", "check_options", "register_estimator",
            "Neighbourhood", "Prediction", "RunStats", "EstimatorError", "nse", "pearson", "spearman", "p_k",
            "p_k_random", "p_k_perfect", "mean_within_spearman", "within_spearman", "group_bootstrap_interval",
            "interval_coverage", "needed_stretch",

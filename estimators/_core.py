@@ -431,6 +431,12 @@ def _load_builtins() -> None:
     import estimators.model_based  # noqa: F401  (imports estimators.per_decision and estimators.seed first)
 
 
+def check_options(name: str, options: Mapping[str, Any]) -> dict[str, Any]:
+    """Estimator `name`'s options with their defaults, every value checked: a bad one raises EstimatorError
+    before any run (a search checks its ranker's options this way before it simulates)."""
+    return _check_options(get_estimator(name), options)
+
+
 def get_estimator(name: str) -> EstimatorInfo:
     _load_builtins()
     if name not in _REGISTRY:

@@ -239,7 +239,7 @@ def slot_counts(n_seen: int, n_blind: int, k: int, share: int) -> tuple[int, int
 
 
 def _check_estimator(flag: str, name: str, options: dict[str, Any]) -> None:
-    from estimators import list_estimators
+    from estimators import check_options, list_estimators
 
     infos = {info["name"]: info for info in list_estimators()}
     if name not in infos:
@@ -249,6 +249,7 @@ def _check_estimator(flag: str, name: str, options: dict[str, Any]) -> None:
     unknown = sorted(set(options) - set(allowed))
     if unknown:
         raise PfsmError(f"estimator {name} has no option {', '.join(unknown)}; its options: {', '.join(allowed)}")
+    check_options(name, options)  # and every value (window=0, impossible='skip'), before any run
 
 
 @dataclass(frozen=True)

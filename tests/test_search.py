@@ -406,6 +406,10 @@ def test_bad_configurations():
         SearchConfig(estimator="dwiss")
     with pytest.raises(PfsmError, match="estimator dwis has no option windows"):
         SearchConfig(estimator="dwis", estimator_options={"windows": 3})
+    with pytest.raises(PfsmError, match="impossible='skip': expected 'drop' or 'lower'"):
+        SearchConfig(estimator="dwis", estimator_options={"impossible": "skip"})
+    with pytest.raises(PfsmError, match="window=0: expected None or an integer >= 1"):
+        SearchConfig(estimator="pdis", estimator_options={"window": 0})
     with pytest.raises(PfsmError, match="ranker 'random' takes no estimator options"):
         SearchConfig(estimator="random", estimator_options={"gamma": 0.5})
 
