@@ -58,7 +58,7 @@ sys.path.insert(0, str(ROOT))
 
 from benchmarks import p_k_replicates as pkr  # noqa: E402
 from benchmarks import thesis_experiments as te  # noqa: E402
-from estimators import group_bootstrap_interval, p_k, p_k_perfect, p_k_random, within_spearman  # noqa: E402
+from estimators import group_bootstrap_interval, within_spearman  # noqa: E402
 from estimators._core import Neighbourhood  # noqa: E402
 from optimizer.search import RunStore  # noqa: E402
 from sim import derive_seeds  # noqa: E402
@@ -128,20 +128,9 @@ def spearman_lines(rows: list[dict], names: tuple[str, ...]) -> list[str]:
     return lines
 
 
-def p3_table(rows: list[dict], names: tuple[str, ...]) -> list[dict[str, list[float]]]:
-    """Per neighbourhood: random, perfect and each ranking's p_3, in p_k_replicates' form."""
-    out = []
-    for base in dict.fromkeys(r["base"] for r in rows):
-        sel = [r for r in rows if r["base"] == base]
-        j0, J = sel[0]["base_mean"], np.array([r["measured_mean"] for r in sel])
-        if not j0 > 0:
-            continue
-        per = {"random": [p_k_random(j0, J, pkr.K)], "perfect": [p_k_perfect(j0, J, pkr.K)]}
-        for n in names:
-            P = np.array([r[f"{n}_pred"] for r in sel])
-            per[n] = [p_k(j0, J, np.where(np.isnan(P), -np.inf, P), pkr.K)]  # undefined ranks last, as in te
-        out.append(per)
-    return out
+def p3_table(rows: list[dict]) -> list[dict[str, list[float]]]:
+    """Per neighbourhood: every ranking's p_3, the variants' with them, in p_k_replicates' form."""
+    return te.p_k_by_neighbourhood(rows, (pkr.K,), extra=tuple(VARIANTS))
 
 
 def main(argv: list[str] | None = None) -> Path:
@@ -169,10 +158,10 @@ def main(argv: list[str] | None = None) -> Path:
             lines.append(f"## {mission}: {len(replicates)} replicates, "
                          f"{len({r['base'] for r in pooled})} neighbourhoods")
             for label, rows in [*((f"replicate {i}", r) for i, r in enumerate(replicates)), ("pooled", pooled)]:
-                per = p3_table(rows, names)
+                per = p3_table(rows)
                 cells = [f"{n} {pkr.cell(*pkr.paired_difference(per, n, 'random')).strip()}" for n in names]
                 lines.append(f"{label:<12} " + "; ".join(cells))
-            per = p3_table(pooled, names)
+            per = p3_table(pooled)
             for v in VARIANTS:
                 lines += [f"- {v} less {other}, pooled: {pkr.gap_cell(per, v, other)}" for other in COMPARED]
             harm = {n: pkr.false_gains(pooled, n) for n in names}
@@ -186,7 +175,7 @@ def main(argv: list[str] | None = None) -> Path:
                     lines.append(f"- {v}: " + ("every replicate above is held out" if first_unseen == 0 else
                                                f"no replicate from {first_unseen} on yet, so no held-out test"))
                     continue
-                held = p3_table(unseen, names)
+                held = p3_table(unseen)
                 lines.append(f"- {v} held out (replicates {first_unseen}..{len(replicates) - 1}, "
                              f"{len({r['base'] for r in unseen})} neighbourhoods): "
                              f"{pkr.cell(*pkr.paired_difference(held, v, 'random')).strip()}; dwis there "

@@ -14,14 +14,17 @@ ROOT = Path(__file__).resolve().parent.parent
 
 
 @pytest.mark.parametrize("mission", ["shelter", "foraging"])
-def test_p3_table_matches_the_reports_p_k(mission):
+def test_a_variant_column_ranks_as_the_estimator_it_copies(mission):
     rows = te.read_csv(ROOT / "docs/results" / f"local-search-{mission}" / "results.csv")
-    mine = dv.p3_table(rows, ("dwis", "pdis"))
+    rows = [{**r, **{f"{v}_pred": r["dwis_pred"] for v in dv.VARIANTS}} for r in rows]
+    mine = dv.p3_table(rows)
     theirs = te.p_k_by_neighbourhood(rows, (3,))
     assert len(mine) == len(theirs) == 10
     for a, b in zip(mine, theirs, strict=True):
         for name in ("random", "perfect", "dwis", "pdis"):
             assert a[name][0] == pytest.approx(b[name][0]) or (math.isnan(a[name][0]) and math.isnan(b[name][0]))
+        for v in dv.VARIANTS:
+            assert a[v][0] == pytest.approx(b["dwis"][0])
 
 
 def test_every_variant_is_a_dwis_option_set():
