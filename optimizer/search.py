@@ -245,11 +245,7 @@ def _check_estimator(flag: str, name: str, options: dict[str, Any]) -> None:
     if name not in infos:
         known = [*infos, *RANKERS] if flag == "--estimator" else [*infos, *BLIND_ORDERS]
         raise PfsmError(f"{flag} {name!r}: known are {', '.join(known)}")
-    allowed = {**infos[name]["options"], **infos[name]["common_options"]}
-    unknown = sorted(set(options) - set(allowed))
-    if unknown:
-        raise PfsmError(f"estimator {name} has no option {', '.join(unknown)}; its options: {', '.join(allowed)}")
-    check_options(name, options)  # and every value (window=0, impossible='skip'), before any run
+    check_options(name, options)  # every option's name and value (window=0, impossible='skip'), before any run
 
 
 @dataclass(frozen=True)

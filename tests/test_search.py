@@ -404,7 +404,7 @@ def test_bad_configurations():
         SearchConfig.from_dict({"budgett": 3})
     with pytest.raises(PfsmError, match="--estimator 'dwiss': known are"):
         SearchConfig(estimator="dwiss")
-    with pytest.raises(PfsmError, match="estimator dwis has no option windows"):
+    with pytest.raises(PfsmError, match="estimator 'dwis' has no option 'windows'"):
         SearchConfig(estimator="dwis", estimator_options={"windows": 3})
     with pytest.raises(PfsmError, match="impossible='skip': expected 'drop' or 'lower'"):
         SearchConfig(estimator="dwis", estimator_options={"impossible": "skip"})
