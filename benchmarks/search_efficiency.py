@@ -63,7 +63,6 @@ from __future__ import annotations
 import argparse
 import json
 import platform
-import re
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -242,11 +241,15 @@ class SearchRecords:
         return max((seed + 1 for sc, a, seed in self.records if (sc, a) == (scenario, arm)), default=0)
 
     def put(self, scenario: str, arm: str, seed: int, trajectory: list[tuple[int, str]], points: list[int],
-            scores: list[float | None], wall_s: float | None = None) -> None:
+            scores: list[float | None], wall_s: float | None = None, resumed: bool = False) -> None:
+        """`wall_s`: the wall time of the invocation that finished the search (None: keep the recorded one);
+        `resumed`: that invocation resumed it after a kill, so the time before the kill is missing."""
         old = self.get(scenario, arm, seed) or {}
         record = {"scenario": scenario, "arm": arm, "seed": seed, "checkpoints": points, "test_curve": scores,
                   "trajectory": [list(p) for p in trajectory],
                   "wall_s": old.get("wall_s") if wall_s is None else round(wall_s)}
+        if (old.get("wall_resumed", False) if wall_s is None else resumed):
+            record["wall_resumed"] = True  # only when set: the records written before the flag stay as they are
         if record != old:
             self.records[(scenario, arm, seed)] = record
             self.path.parent.mkdir(exist_ok=True)
@@ -312,13 +315,14 @@ def checkpoints(budget: int) -> list[int]:
 
 
 def run_arm(scenario: Scenario, arm: str, seed: int, scale: Scale, runs_dir: Path,
-            pool: ProcessPoolExecutor) -> tuple[Path, float | None]:
-    """Run (or resume, or skip if finished) one search; returns its run directory and the wall time spent now
-    (None: it was finished before)."""
+            pool: ProcessPoolExecutor) -> tuple[Path, float | None, bool]:
+    """Run (or resume, or skip if finished) one search; returns its run directory, the wall time spent now
+    (None: it was finished before) and whether it was resumed."""
     out = runs_dir / scenario.name / arm / f"seed-{seed}"
     if finished(arm, out):
-        return out, None
-    if out.exists():
+        return out, None, False
+    resumed = out.exists()
+    if resumed:
         print(f"{scenario.name} {arm} seed {seed}: resuming ({out})", flush=True)
     started = time.perf_counter()
     if arm == "irace":
@@ -331,7 +335,7 @@ def run_arm(scenario: Scenario, arm: str, seed: int, scale: Scale, runs_dir: Pat
                               steps=scale.steps, robots=scale.robots, initial=scenario.initial, test_runs=0,
                               **{**scale.options, **RANKER_OPTIONS[arm]})
         search(config, out, executor=pool)
-    return out, time.perf_counter() - started
+    return out, time.perf_counter() - started, resumed
 
 
 def searched(arm_dir: Path) -> int:
@@ -370,7 +374,7 @@ def curve(traj: list[tuple[int, str]], points: list[int], mission: str, tests: T
 
 
 def report(scale_name: str, scale: Scale, runs_dir: Path, pool: ProcessPoolExecutor, wall: dict[str, float],
-           command: str, wall_logs: list[Path] | None = None) -> str:
+           command: str) -> str:
     tests = TestScores(runs_dir / "test_scores.jsonl", scale)
     records = SearchRecords(records_path(scale_name))
     lines = [f"# search_efficiency.py --scale {scale_name}: best-so-far TEST score (mean over {scale.test_runs} "
@@ -413,33 +417,20 @@ def report(scale_name: str, scale: Scale, runs_dir: Path, pool: ProcessPoolExecu
     if wall:
         lines.append("\n# wall time of the searches run by this invocation (s): "
                      + ", ".join(f"{k} {v:.0f}" for k, v in wall.items()))
-    if wall_logs:
-        lines += wall_times(wall_logs)
+    lines += wall_times(records, scale)
     _plot(figure, HERE / "results" / f"search_efficiency_{scale_name}.png")
     return "\n".join(lines) + "\n"
 
 
-_DONE = re.compile(r"^(\S+) (\S+) seed (\d+): (done in (\d+) s|resuming)")
-
-
-def wall_times(logs: list[Path]) -> list[str]:
-    """Wall time of each search, summed over the invocations logged in `logs` (a resumed search logs the
-    time spent since it resumed; one killed before it logged anything is marked with >=)."""
-    spent: dict[str, int] = {}
-    partial: set[str] = set()
-    for line in (line for log in logs for line in log.read_text().splitlines()):
-        match = _DONE.match(line)
-        if match:
-            key = f"{match[1]} {match[2]} seed {match[3]}"
-            if match[5] is None:  # resumed: the time before the kill is not in the log
-                partial.add(key)
-            else:
-                spent[key] = spent.get(key, 0) + int(match[5])
-    names = ", ".join(log.name for log in logs)
-    out = [f"\n# wall time per search (s), from {names} (2 workers on 2 cores; other work shared the cores "
-           "during part of the runs); >= marks a search resumed after a kill (its time before the kill is "
-           "not logged)"]
-    out += [f"#   {key}: {'>=' if key in partial else ''}{t}" for key, t in spent.items()]
+def wall_times(records: SearchRecords, scale: Scale) -> list[str]:
+    """Wall time of each recorded search of the scale's scenarios and arms, from the committed records (so a
+    report rebuilt on a fresh checkout keeps them); >= marks a search resumed after a kill."""
+    arms = {(sc.name, arm) for sc in scale.scenarios for arm in sc.arms}
+    out = ["\n# wall time per search (s), from the records' wall_s (2 workers on 2 cores; other work shared the "
+           "cores during part of the runs); >= marks a search resumed after a kill (its time before the kill is "
+           "not counted)"]
+    out += [f"#   {sc} {arm} seed {seed}: {'>=' if r.get('wall_resumed') else ''}{r['wall_s']}"
+            for (sc, arm, seed), r in records.records.items() if (sc, arm) in arms and r.get("wall_s") is not None]
     return out
 
 
@@ -649,8 +640,6 @@ def main() -> None:
     parser.add_argument("--report-only", action="store_true", help="no new searches: tables and figures so far")
     parser.add_argument("--seeds", type=int, help="search seeds per chosen scenario and arm (default: the "
                         "scenario's own); more seeds tighten a comparison, and the report reads every seed recorded")
-    parser.add_argument("--wall-log", type=Path, nargs="+", help="the stdout logs of the runs: their wall times go "
-                        "in the report")
     args = parser.parse_args()
     scale = SCALES[args.scale]
     runs_dir = args.runs_dir / args.scale
@@ -667,17 +656,17 @@ def main() -> None:
                     for arm in sc.arms:
                         if seed >= (args.seeds or sc.seeds) or (args.arms and arm not in args.arms):
                             continue
-                        out, spent = run_arm(sc, arm, seed, scale, runs_dir, pool)
+                        out, spent, resumed = run_arm(sc, arm, seed, scale, runs_dir, pool)
                         if spent is not None:
                             wall[f"{sc.name}/{arm}/{seed}"] = spent
                         # test-score its curve now: the report at the end then only reads the cache
                         traj, points = trajectory_of(arm, out), checkpoints(sc.budget)
                         scores = curve(traj, points, sc.mission, tests, pool)
                         if finished(arm, out):
-                            records.put(sc.name, arm, seed, traj, points, scores, spent)
+                            records.put(sc.name, arm, seed, traj, points, scores, spent, resumed)
                         print(f"{sc.name} {arm} seed {seed}: done in {spent or 0:.0f} s ({out}); test curve "
                               + " ".join("-" if v is None else f"{v:.1f}" for v in scores), flush=True)
-        text = report(args.scale, scale, runs_dir, pool, wall, command, args.wall_log)
+        text = report(args.scale, scale, runs_dir, pool, wall, command)
     print(text)
     (HERE / "results" / f"search_efficiency_{args.scale}.txt").write_text(text)
 

@@ -51,6 +51,12 @@ def test_the_report_keeps_a_search_whose_run_directory_is_gone(tmp_path, monkeyp
     text = se.report("tiny", scale, tmp_path / "runs", None, {}, "cmd")  # no run directory at all
     row = next(line for line in text.splitlines() if line.startswith("default"))
     assert " 1/2 " in row and row.endswith("0.300 [0.300, 0.300]")
+    assert "#   tiny default seed 0: 12\n" in text  # wall times come from the records, not from logs
+    store.put("tiny", "default", 1, [(4, "A")], points, [0.2] * 8, wall_s=30.4, resumed=True)
+    store.put("tiny", "default", 1, [(4, "A")], points, [0.2] * 8)  # read again later: the flag stays
+    assert len(records.read_text().splitlines()) == 2
+    text = se.report("tiny", scale, tmp_path / "runs", None, {}, "cmd")
+    assert "#   tiny default seed 1: >=30\n" in text and "#   tiny default seed 0: 12\n" in text
 
 
 def test_the_report_counts_seeds_beyond_the_scenarios_own(tmp_path, monkeypatch):
