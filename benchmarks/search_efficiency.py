@@ -496,7 +496,25 @@ def targets(figure: dict[str, dict[str, tuple[list[int], np.ndarray]]],
                                               seeds_of[scenario][random_]))
     for random_ in ("random-cued", "random"):  # is the gain over irace the loop's, whatever its order?
         out += _shifts_over_irace(figure, random_)
+    for challenger in CHALLENGERS:  # a candidate default, paired seed by seed with the default in both directions
+        for scenario, arms in figure.items():
+            if challenger in arms and DEFAULT_ARM in arms:
+                a, b = arms[challenger], arms[DEFAULT_ARM]
+                sa, sb = seeds_of[scenario][challenger], seeds_of[scenario][DEFAULT_ARM]
+                common = sorted(set(sa) & set(sb))
+                diff = a[1][[sa.index(x) for x in common], -1] - b[1][[sb.index(x) for x in common], -1]
+                digits = 3 if np.nanmax(np.abs(b[1])) < 10 else 1
+                out.append(f"- {scenario}: {challenger} less {DEFAULT_ARM} at the end, median over common seeds "
+                           f"{np.nanmedian(diff):+.{digits}f} [{np.nanmin(diff):+.{digits}f}, "
+                           f"{np.nanmax(diff):+.{digits}f}]; {challenger} against {DEFAULT_ARM}, "
+                           f"{paired_worse(a, b, sa, sb)}; {DEFAULT_ARM} against {challenger}, "
+                           f"{paired_worse(b, a, sb, sa)}")
     return out
+
+
+DEFAULT_ARM = "cued-turns"  # the search's defaults since the eleventh run
+CHALLENGERS = ("turns-history", "turns-dawis")  # issue 10's candidates: the invisible share by the operators'
+#                                                  record (p_3's dwis+op), and the ranker dawis
 
 
 def _shifts_over_irace(figure: dict[str, dict[str, tuple[list[int], np.ndarray]]], arm: str) -> list[str]:

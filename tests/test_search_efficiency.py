@@ -141,3 +141,17 @@ def test_shift_interval_by_hand():
     points = [500, 1000]
     words = se._shift((points, np.c_[b, a]), (points, np.c_[a, b]), "irace", points)
     assert words.endswith("at 500 -10.0 [-13.0, -7.0] (below), at 1000 +10.0 [+7.0, +13.0] (above)")
+
+
+def test_a_challenger_is_paired_seed_by_seed_with_the_default():
+    import benchmarks.search_efficiency as se
+
+    points = [1, 2]
+    default = np.array([[1.0, 5.0], [1.0, 6.0], [1.0, 7.0]])  # seeds 0, 1, 2
+    challenger = np.array([[1.0, 9.0], [1.0, 4.0], [1.0, 8.0]])  # seeds 2, 0, 1: -1, +2, +2 on seeds 0, 1, 2
+    figure = {"tiny": {se.DEFAULT_ARM: (points, default), "turns-dawis": (points, challenger)}}
+    seeds_of = {"tiny": {se.DEFAULT_ARM: [0, 1, 2], "turns-dawis": [2, 0, 1]}}
+    line = next(x for x in se.targets(figure, seeds_of) if x.startswith("- tiny: turns-dawis less"))
+    assert "median over common seeds +2.000 [-1.000, +2.000]" in line
+    assert "turns-dawis against cued-turns, paired over 3 seeds: below on 1 at the end" in line
+    assert "cued-turns against turns-dawis, paired over 3 seeds: below on 2 at the end" in line
