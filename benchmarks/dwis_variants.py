@@ -31,6 +31,12 @@ than random.
   discount. Chosen after seeing dwis-w300 on replicates 0-2 (so its values there are not a test), fixed
   before replicate 3 of shelter existed: that is its held-out test.
 
+- `dwis-w100+op`: dwis-w100 where importance sampling sees the target, and the operators' record (the
+  cross-fitted `thesis_experiments.operator_gain_predictions`, as `dwis+op`) where it does not. Both halves
+  were ahead of dwis in foraging on replicates 0-3 (dwis-w100 +14 [2, 26] pooled; dwis+op held out +11
+  [1, 23]), so their sum is the next candidate there; fixed on 2026-12-24, after replicate 3, so its test
+  is on replicates not yet simulated: 4 on in foraging and shelter, 3 on in aggregation.
+
 No other setting of any is tried here. The base traces come from each
 report's run directory (its RunStore), re-simulated on the report's seeds where missing (10 bases x 30 runs a
 replicate, 8 x 30 a prediction experiment; the simulator is deterministic, and `dwis` recomputed from them
@@ -68,8 +74,13 @@ from sim.fsm import Variant, parse_fsm  # noqa: E402
 #: name -> dwis's options; each fixed before it saw any data (the module's docstring says when)
 VARIANTS = {"dwis-w300": {"window": 300}, "dwis-credit": {"reward": "credit"}, "dwis-lower": {"impossible": "lower"},
             "dwis-w100": {"window": 100}}
-#: name -> the first replicate it had not seen: its held-out test is on the replicates from there on
-HELD_OUT_FROM = {"dwis-w300": 0, "dwis-credit": 0, "dwis-lower": 3, "dwis-w100": 3}
+#: an operator ranking (OPERATOR_RANKINGS' rule) over a variant's column: name -> the variant
+OPERATOR_VARIANTS = {"dwis-w100+op": "dwis-w100"}
+#: name -> the first replicate it had not seen (per mission where they differ): its held-out test is on the
+#: replicates from there on
+HELD_OUT_FROM: dict[str, int | dict[str, int]] = {
+    "dwis-w300": 0, "dwis-credit": 0, "dwis-lower": 3, "dwis-w100": 3,
+    "dwis-w100+op": {"foraging": 4, "aggregation": 3, "shelter": 4}}
 COMPARED = ("dwis", "dawis", "rdwis", "pdis")  # the D_WIS family and plain per-decision IS, from the CSV
 
 
@@ -130,7 +141,7 @@ def spearman_lines(rows: list[dict], names: tuple[str, ...]) -> list[str]:
 
 def p3_table(rows: list[dict]) -> list[dict[str, list[float]]]:
     """Per neighbourhood: every ranking's p_3, the variants' with them, in p_k_replicates' form."""
-    return te.p_k_by_neighbourhood(rows, (pkr.K,), extra=tuple(VARIANTS))
+    return te.p_k_by_neighbourhood(rows, (pkr.K,), extra=tuple(VARIANTS), extra_operator=OPERATOR_VARIANTS)
 
 
 def main(argv: list[str] | None = None) -> Path:
@@ -141,10 +152,13 @@ def main(argv: list[str] | None = None) -> Path:
     ap.add_argument("--out-dir", type=Path, default=ROOT / "benchmarks/results",
                     help="writes dwis_variants_<mission>.txt there")
     args = ap.parse_args(argv)
-    names = (*VARIANTS, *COMPARED)
+    names = (*VARIANTS, *COMPARED)  # the rankings with a <name>_pred column
+    ranked = (*VARIANTS, *OPERATOR_VARIANTS)  # the candidates, each set against COMPARED
     header = [f"Preregistered D_WIS variants against D_WIS ({datetime.date.today()}; benchmarks/dwis_variants.py; "
              f"held out from replicate {HELD_OUT_FROM}): "
-             + ", ".join(f"{n} = dwis {o}" for n, o in VARIANTS.items()), "",
+             + ", ".join([*(f"{n} = dwis {o}" for n, o in VARIANTS.items()),
+                          *(f"{n} = {v} with the operators' record where IS sees nothing"
+                            for n, v in OPERATOR_VARIANTS.items())]), "",
              "Cells: share of the way from the random ranking to the perfect one of the mean p_3, in %, with its 95% "
              "percentile-bootstrap interval over neighbourhoods; differences paired over the same neighbourhoods.",
              ""]
@@ -159,17 +173,20 @@ def main(argv: list[str] | None = None) -> Path:
                          f"{len({r['base'] for r in pooled})} neighbourhoods")
             for label, rows in [*((f"replicate {i}", r) for i, r in enumerate(replicates)), ("pooled", pooled)]:
                 per = p3_table(rows)
-                cells = [f"{n} {pkr.cell(*pkr.paired_difference(per, n, 'random')).strip()}" for n in names]
+                cells = [f"{n} {pkr.cell(*pkr.paired_difference(per, n, 'random')).strip()}"
+                         for n in (*ranked, *COMPARED)]
                 lines.append(f"{label:<12} " + "; ".join(cells))
             per = p3_table(pooled)
-            for v in VARIANTS:
-                lines += [f"- {v} less {other}, pooled: {pkr.gap_cell(per, v, other)}" for other in COMPARED]
+            for v in ranked:
+                lines += [f"- {v} less {other}, pooled: {pkr.gap_cell(per, v, other)}"
+                          for other in (*COMPARED, *(["dwis+op"] if v in OPERATOR_VARIANTS else []))]
             harm = {n: pkr.false_gains(pooled, n) for n in names}
             lines.append(f"- Clearly harmful visible targets predicted as gains ({harm['dwis'][1]}): "
                          + ", ".join(f"{n} {te.fmt(100 * v, 0)} %" for n, (v, _) in harm.items()))
             lines += [f"- {v} against the target (50 % of the way): "
-                      f"{pkr.verdict(*pkr.paired_difference(per, v, 'random'))}" for v in VARIANTS]
-            for v, first_unseen in HELD_OUT_FROM.items():
+                      f"{pkr.verdict(*pkr.paired_difference(per, v, 'random'))}" for v in ranked]
+            for v, first in HELD_OUT_FROM.items():
+                first_unseen = first if isinstance(first, int) else first[mission]
                 unseen = [r for rows in replicates[first_unseen:] for r in rows]
                 if first_unseen == 0 or not unseen:
                     lines.append(f"- {v}: " + ("every replicate above is held out" if first_unseen == 0 else
@@ -180,7 +197,9 @@ def main(argv: list[str] | None = None) -> Path:
                              f"{len({r['base'] for r in unseen})} neighbourhoods): "
                              f"{pkr.cell(*pkr.paired_difference(held, v, 'random')).strip()}; dwis there "
                              f"{pkr.cell(*pkr.paired_difference(held, 'dwis', 'random')).strip()}; less dwis "
-                             f"{pkr.gap_cell(held, v)}; less dawis {pkr.gap_cell(held, v, 'dawis')}")
+                             f"{pkr.gap_cell(held, v)}; less dawis {pkr.gap_cell(held, v, 'dawis')}"
+                             + (f"; less dwis+op {pkr.gap_cell(held, v, 'dwis+op')}" if v in OPERATOR_VARIANTS
+                                else ""))
             lines.append("")
             prediction = ROOT / "docs/results" / f"prediction-{mission}"
             if (prediction / "results.csv").is_file():

@@ -42,7 +42,7 @@ import shlex  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
 import warnings  # noqa: E402
-from collections.abc import Callable, Sequence  # noqa: E402
+from collections.abc import Callable, Mapping, Sequence  # noqa: E402
 from concurrent.futures import Executor, ProcessPoolExecutor, as_completed  # noqa: E402
 from dataclasses import asdict, dataclass  # noqa: E402
 from pathlib import Path  # noqa: E402
@@ -465,11 +465,12 @@ def operator_gain_predictions(rows: list[dict], estimator: str) -> np.ndarray:
     return out
 
 
-def p_k_by_neighbourhood(rows: list[dict], ks: Sequence[int] = (1, 2, 3, 4),
-                         extra: Sequence[str] = ()) -> list[dict[str, list[float]]]:
-    """One dict per neighbourhood (base, with J_orig > 0): ranking (RANKINGS, and each name of `extra`, ranked
-    by its rows' <name>_pred as an estimator is) -> p_k per k; nan where k > N or the estimator predicts
-    nothing there. `rows` hold one neighbourhood per base.
+def p_k_by_neighbourhood(rows: list[dict], ks: Sequence[int] = (1, 2, 3, 4), extra: Sequence[str] = (),
+                         extra_operator: Mapping[str, str] | None = None) -> list[dict[str, list[float]]]:
+    """One dict per neighbourhood (base, with J_orig > 0): ranking (RANKINGS, each name of `extra`, ranked
+    by its rows' <name>_pred as an estimator is, and each name of `extra_operator`, an operator ranking over
+    the column it names, as OPERATOR_RANKINGS over theirs) -> p_k per k; nan where k > N or the estimator
+    predicts nothing there. `rows` hold one neighbourhood per base.
 
     'visible' is the perfect ranking of what importance sampling sees: the measured means of the targets it
     can see, the base's mean for the others (`invisible_to_is`), so the most any reweighting of the base's
@@ -478,13 +479,15 @@ def p_k_by_neighbourhood(rows: list[dict], ks: Sequence[int] = (1, 2, 3, 4),
     predictions = {f"{e}_pred": _col(rows, f"{e}_pred") for e in ESTIMATORS}
     predictions |= {f"{n}_pred": operator_gain_predictions(rows, e) for n, e in OPERATOR_RANKINGS.items()}
     predictions |= {f"{e}_pred": _col(rows, f"{e}_pred") for e in extra}
+    operators = {**OPERATOR_RANKINGS, **(extra_operator or {})}
+    predictions |= {f"{n}_pred": operator_gain_predictions(rows, e) for n, e in (extra_operator or {}).items()}
     for base in dict.fromkeys(r["base"] for r in rows):
         at = [i for i, r in enumerate(rows) if r["base"] == base]
         sel = [rows[i] for i in at]
         j0, J = sel[0]["base_mean"], _col(sel, "measured_mean")
         if not j0 > 0:
             continue
-        per = {n: [math.nan] * len(ks) for n in (*RANKINGS, *extra)}
+        per = {n: [math.nan] * len(ks) for n in (*RANKINGS, *extra, *operators)}
         seen = np.where(invisible_to_is(sel), j0, J)
         for i, k in enumerate(ks):
             if k > J.size:
@@ -492,7 +495,7 @@ def p_k_by_neighbourhood(rows: list[dict], ks: Sequence[int] = (1, 2, 3, 4),
             per["random"][i] = p_k_random(j0, J, k)
             per["visible"][i] = p_k(j0, J, seen, k)
             per["perfect"][i] = p_k_perfect(j0, J, k)
-            for e in (*ESTIMATORS, *OPERATOR_RANKINGS, *extra):
+            for e in (*ESTIMATORS, *operators, *extra):
                 P = predictions[f"{e}_pred"][at]
                 if not np.isnan(P).all():  # an undefined prediction ranks last
                     per[e][i] = p_k(j0, J, np.where(np.isnan(P), -np.inf, P), k)

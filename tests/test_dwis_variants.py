@@ -32,3 +32,14 @@ def test_every_variant_is_a_dwis_option_set():
     options = {e["name"]: {**e["options"], **e["common_options"]} for e in list_estimators()}["dwis"]
     for opts in dv.VARIANTS.values():
         assert set(opts) <= set(options)
+
+
+def test_an_operator_variant_over_a_copied_column_ranks_as_dwis_op():
+    """dwis-w100+op over a dwis-w100 column that copies dwis is dwis+op, neighbourhood by neighbourhood."""
+    rows = te.read_csv(ROOT / "docs/results" / "local-search-foraging" / "results.csv")
+    rows = [{**r, **{f"{v}_pred": r["dwis_pred"] for v in dv.VARIANTS}} for r in rows]
+    for a in dv.p3_table(rows):
+        for n in dv.OPERATOR_VARIANTS:
+            assert a[n][0] == pytest.approx(a["dwis+op"][0])
+    assert set(dv.OPERATOR_VARIANTS.values()) <= set(dv.VARIANTS)
+    assert set(dv.HELD_OUT_FROM) == {*dv.VARIANTS, *dv.OPERATOR_VARIANTS}
