@@ -501,8 +501,7 @@ def targets(figure: dict[str, dict[str, tuple[list[int], np.ndarray]]],
             if challenger in arms and DEFAULT_ARM in arms:
                 a, b = arms[challenger], arms[DEFAULT_ARM]
                 sa, sb = seeds_of[scenario][challenger], seeds_of[scenario][DEFAULT_ARM]
-                common = sorted(set(sa) & set(sb))
-                diff = a[1][[sa.index(x) for x in common], -1] - b[1][[sb.index(x) for x in common], -1]
+                diff = paired_differences(a, b, sa, sb)[:, -1]
                 digits = 3 if np.nanmax(np.abs(b[1])) < 10 else 1
                 out.append(f"- {scenario}: {challenger} less {DEFAULT_ARM} at the end, median over common seeds "
                            f"{np.nanmedian(diff):+.{digits}f} [{np.nanmin(diff):+.{digits}f}, "
@@ -529,6 +528,13 @@ def _shifts_over_irace(figure: dict[str, dict[str, tuple[list[int], np.ndarray]]
     return out
 
 
+def paired_differences(a: tuple[list[int], np.ndarray], b: tuple[list[int], np.ndarray], seeds_a: list[int],
+                       seeds_b: list[int]) -> np.ndarray:
+    """a's curve less b's, one row per search seed both arms ran (in seed order), one column per checkpoint."""
+    common = sorted(set(seeds_a) & set(seeds_b))
+    return a[1][[seeds_a.index(s) for s in common]] - b[1][[seeds_b.index(s) for s in common]]
+
+
 def paired_worse(a: tuple[list[int], np.ndarray], b: tuple[list[int], np.ndarray], seeds_a: list[int],
                  seeds_b: list[int], alpha: float = 0.05) -> str:
     """Arm a against arm b over the search seeds both ran: at the last checkpoint, on how many seeds a is below b
@@ -536,12 +542,9 @@ def paired_worse(a: tuple[list[int], np.ndarray], b: tuple[list[int], np.ndarray
     `alpha` (none: a is not shown worse). Exact p-values; from 6 common seeds on one can fall below 5%."""
     from scipy.stats import wilcoxon
 
-    common = sorted(set(seeds_a) & set(seeds_b))
-    if len(common) < 3:
-        return f"paired: {len(common)} common seeds, too few"
-    rows_a = a[1][[seeds_a.index(s) for s in common]]
-    rows_b = b[1][[seeds_b.index(s) for s in common]]
-    diff = rows_a - rows_b
+    diff = paired_differences(a, b, seeds_a, seeds_b)
+    if len(diff) < 3:
+        return f"paired: {len(diff)} common seeds, too few"
 
     def p_worse(d: np.ndarray) -> float:
         d = d[~np.isnan(d)]
@@ -549,7 +552,7 @@ def paired_worse(a: tuple[list[int], np.ndarray], b: tuple[list[int], np.ndarray
 
     ps = [p_worse(diff[:, j]) for j in range(diff.shape[1])]
     worse = [str(p) for p, q in zip(a[0], ps, strict=True) if q < alpha]
-    return (f"paired over {len(common)} seeds: below on {int(np.sum(diff[:, -1] < 0))} at the end "
+    return (f"paired over {len(diff)} seeds: below on {int(np.sum(diff[:, -1] < 0))} at the end "
             f"(one-sided Wilcoxon p = {ps[-1]:.2f}); worse at 5% at "
             f"{', '.join(worse) if worse else 'no checkpoint'}")
 

@@ -477,10 +477,9 @@ def p_k_by_neighbourhood(rows: list[dict], ks: Sequence[int] = (1, 2, 3, 4), ext
     runs can find. OPERATOR_RANKINGS are cross-fitted over the bases (`operator_gain_predictions`)."""
     out = []
     predictions = {f"{e}_pred": _col(rows, f"{e}_pred") for e in ESTIMATORS}
-    predictions |= {f"{n}_pred": operator_gain_predictions(rows, e) for n, e in OPERATOR_RANKINGS.items()}
-    predictions |= {f"{e}_pred": _col(rows, f"{e}_pred") for e in extra}
     operators = {**OPERATOR_RANKINGS, **(extra_operator or {})}
-    predictions |= {f"{n}_pred": operator_gain_predictions(rows, e) for n, e in (extra_operator or {}).items()}
+    predictions |= {f"{n}_pred": operator_gain_predictions(rows, e) for n, e in operators.items()}
+    predictions |= {f"{e}_pred": _col(rows, f"{e}_pred") for e in extra}
     for base in dict.fromkeys(r["base"] for r in rows):
         at = [i for i, r in enumerate(rows) if r["base"] == base]
         sel = [rows[i] for i in at]
