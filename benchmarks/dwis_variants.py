@@ -54,6 +54,7 @@ import json
 import math
 import sys
 import time
+from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
@@ -89,9 +90,10 @@ def run_dir(runs_root: Path, seed: int, mission: str) -> Path:
     return runs_root / ("thesis" if seed == 0 else f"thesis-seed{seed}") / "full" / mission
 
 
-def variant_predictions(mission: str, report: Path, runs_root: Path, pool: ProcessPoolExecutor) -> list[dict]:
-    """The report's rows, each with every variant's <name>_pred (and dwis_check_pred, dwis recomputed from the
-    same traces)."""
+def predictions(mission: str, report: Path, runs_root: Path, pool: ProcessPoolExecutor,
+                columns: dict[str, tuple[str, dict]], check: str = "dwis") -> list[dict]:
+    """The report's rows, each with a <label>_pred for every label -> (estimator, options) of `columns`, and
+    <check>_check_pred: `check` recomputed from the same traces, which must equal the committed <check>_pred."""
     plan = json.loads((report / "plan.json").read_text())
     seed, scale = plan["config"]["seed"], te.SCALES["full"]
     store = RunStore(run_dir(runs_root, seed, mission), mission, scale.steps, scale.robots)
@@ -106,21 +108,30 @@ def variant_predictions(mission: str, report: Path, runs_root: Path, pool: Proce
                 ts = [t for t in b["targets"] if t["kind"] == kind]
                 nb = Neighbourhood(base, [Variant(parse_fsm(t["fsm"], max_states=None), tuple(t["state_map"]),
                                                   t["label"]) for t in ts], traces)
-                for label, options in (("dwis_check", {}), *VARIANTS.items()):
-                    for i, pred in enumerate(nb.estimate("dwis", **options)):
+                for label, (name, options) in ((f"{check}_check", (check, {})), *columns.items()):
+                    for i, pred in enumerate(nb.estimate(name, **options)):
                         by_target[(b["name"], kind, i)][f"{label}_pred"] = pred.value
     finally:
         store.close()
-    check = max(abs(r["dwis_check_pred"] - r["dwis_pred"]) / max(abs(r["dwis_pred"]), 1e-12) for r in rows)
-    if check > 1e-5:  # results.csv holds 6 significant digits
-        raise PfsmError(f"{report}: dwis recomputed from the traces differs from results.csv by {check:.1e} "
+    check_col, committed = f"{check}_check_pred", f"{check}_pred"
+    gaps = [abs(r[check_col] - r[committed]) / max(abs(r[committed]), 1e-12) for r in rows
+            if not (np.isnan(r[committed]) and np.isnan(r[check_col]))]
+    worst = max((math.inf if np.isnan(g) else g for g in gaps), default=0.0)
+    if worst > 1e-5:  # results.csv holds 6 significant digits
+        raise PfsmError(f"{report}: {check} recomputed from the traces differs from results.csv by {worst:.1e} "
                         f"(relative): not the report's traces")
     return rows
 
 
-def spearman_lines(rows: list[dict], names: tuple[str, ...]) -> list[str]:
+def variant_predictions(mission: str, report: Path, runs_root: Path, pool: ProcessPoolExecutor) -> list[dict]:
+    """The report's rows, each with every D_WIS variant's <name>_pred."""
+    return predictions(mission, report, runs_root, pool, {n: ("dwis", o) for n, o in VARIANTS.items()})
+
+
+def spearman_lines(rows: list[dict], names: tuple[str, ...], candidates: Sequence[str] = tuple(VARIANTS),
+                   against: str = "dwis") -> list[str]:
     """Per kind: each ranking's mean within-base Spearman with its bootstrap interval over bases, and each
-    variant's difference from dwis paired over the same bases."""
+    candidate's difference from `against` paired over the same bases."""
     lines = []
     for kind in te.kinds_of(rows):
         sel = [r for r in rows if r["kind"] == kind]
@@ -131,9 +142,9 @@ def spearman_lines(rows: list[dict], names: tuple[str, ...]) -> list[str]:
             v = list(values[n].values())
             cells.append(f"{n} {te.fmt(np.mean(v) if v else math.nan)} "
                          f"{te._interval(group_bootstrap_interval(v))} ({len(v)})")
-        for v in VARIANTS:
-            both = [values[v][g] - values["dwis"][g] for g in values[v] if g in values["dwis"]]
-            cells.append(f"{v} less dwis {te.fmt(np.mean(both) if both else math.nan)} "
+        for v in candidates:
+            both = [values[v][g] - values[against][g] for g in values[v] if g in values[against]]
+            cells.append(f"{v} less {against} {te.fmt(np.mean(both) if both else math.nan)} "
                          f"{te._interval(group_bootstrap_interval(both))} over {len(both)} bases")
         lines.append(f"{kind:<12} " + "; ".join(cells))
     return lines

@@ -1,7 +1,10 @@
 """The environment model behind `model`, `dr` and `wdr`: how the world answers each behaviour module.
 
 A robot's *environment state* x is what its conditions read, (ground class, neighbour count), plus
-optionally a memory bit (the last non-gray floor seen was black: in foraging, "probably carrying").
+optionally a memory bit (the last non-gray floor seen was black: in foraging, "probably carrying") and
+a landmark age class (how many steps since the robot last stood on a non-gray floor, in classes split at
+the `age` edges): a stand-in for the position the traces do not hold, which is how far the robot has
+wandered from the last nest, source, spot or shelter it saw.
 From the behaviour's traces we learn, per behaviour module m (behaviour code and the parameter the
 simulator uses), P(x_{t+1} | m run at t, x_t) and the reward rate R(m, x_t) = E[r_{t+1} | m, x_t]:
 in our simulator and in ARGoS the wheel command chosen at step t moves the robot before the sensing
@@ -56,15 +59,17 @@ def module_key(state: State) -> ModuleKey:
 class EnvCoding:
     """Every step's environment state as one integer, and what each integer means.
 
-    `x` (runs, robots, steps) indexes the X distinct (ground, neighbours, memory) triples seen in
-    the traces; `cell_b` / `cell_c` map x to its back-off cells, `parent_b` maps a B cell to its C
-    cell, and `single_b` marks x whose B cell holds x alone (n < k_clip: no separate level there).
+    `x` (runs, robots, steps) indexes the X distinct (ground, neighbours, memory, age class) tuples seen
+    in the traces; `cell_b` / `cell_c` map x to its back-off cells (which drop the age class),
+    `parent_b` maps a B cell to its C cell, and `single_b` marks x whose B cell holds x alone
+    (n < k_clip and no age classes: no separate level there).
     """
 
     x: npt.NDArray[np.int32]
     ground: IntArray
     neighbours: IntArray
     memory: IntArray
+    age: IntArray
     cell_b: IntArray
     cell_c: IntArray
     parent_b: IntArray
@@ -84,15 +89,29 @@ def memory_bit(ground: npt.NDArray[np.integer]) -> npt.NDArray[np.int64]:
     return ((last >= 0) & (g_last == 0)).astype(np.int64)
 
 
+def landmark_age(ground: npt.NDArray[np.integer], edges: Sequence[int]) -> npt.NDArray[np.int64]:
+    """The age class of every step: the steps since the last non-gray ground class (0 on one), counted in
+    classes split at `edges` (class i: edges[i-1] <= age < edges[i]); a robot that has seen none is in the
+    oldest class."""
+    T = ground.shape[-1]
+    t = np.arange(T, dtype=np.int64)
+    last = np.maximum.accumulate(np.where(ground != 1, t, -1), axis=-1)
+    age = np.where(last >= 0, t - last, np.iinfo(np.int64).max)
+    return np.searchsorted(np.asarray(edges, dtype=np.int64), age, side="right").astype(np.int64)
+
+
 def env_coding(ground: npt.NDArray[np.integer], neighbours: npt.NDArray[np.integer], k_clip: int,
-               memory: bool) -> EnvCoding:
-    """Code the traces' (ground, neighbours[, memory]) of every step; see `EnvCoding`."""
+               memory: bool, age: Sequence[int] = ()) -> EnvCoding:
+    """Code the traces' (ground, neighbours[, memory][, age class]) of every step; see `EnvCoding`."""
     g = ground.astype(np.int64)
     n = neighbours.astype(np.int64)
     mem = memory_bit(g) if memory else np.zeros_like(g)
+    n_ages = len(age) + 1
+    ages = landmark_age(g, age) if age else np.zeros_like(g)
     n_span = int(n.max(initial=0)) + 1
-    raw = (g * n_span + n) * 2 + mem
+    raw = ((g * n_span + n) * 2 + mem) * n_ages + ages
     values, inverse = np.unique(raw, return_inverse=True)
+    xa, values = values % n_ages, values // n_ages
     xg, xn, xm = values // 2 // n_span, values // 2 % n_span, values % 2
     b_raw = (xg * (k_clip + 1) + np.minimum(xn, k_clip)) * 2 + xm
     b_values, cell_b = np.unique(b_raw, return_inverse=True)
@@ -100,7 +119,7 @@ def env_coding(ground: npt.NDArray[np.integer], neighbours: npt.NDArray[np.integ
     c_values, cell_c = np.unique(c_raw, return_inverse=True)
     parent_b = np.searchsorted(c_values, b_values // 2 // (k_clip + 1) * 2 + b_values % 2)
     single_b = np.bincount(cell_b, minlength=b_values.size)[cell_b] == 1
-    return EnvCoding(inverse.reshape(g.shape).astype(np.int32), xg, xn, xm, cell_b.astype(np.int64),
+    return EnvCoding(inverse.reshape(g.shape).astype(np.int32), xg, xn, xm, xa, cell_b.astype(np.int64),
                      cell_c.astype(np.int64), parent_b.astype(np.int64), single_b)
 
 
@@ -136,10 +155,10 @@ def time_class(t: int, warmup: int) -> int:
 
 
 def env_data(traces: Any, behaviour: FSM, step_reward: FloatArray, k_clip: int, memory: bool,
-             warmup: int = 0, rate_from: int = 0) -> EnvData:
+             warmup: int = 0, rate_from: int = 0, age: Sequence[int] = ()) -> EnvData:
     """Collect `EnvData` from a TraceSet of `behaviour`; `step_reward` is the per-robot reward
     (runs, 1 | robots, steps); the rates use the reward records of the transitions t >= rate_from."""
-    coding = env_coding(traces.ground, traces.neighbours, k_clip, memory)
+    coding = env_coding(traces.ground, traces.neighbours, k_clip, memory, age)
     keys: list[ModuleKey] = []
     for s in behaviour.states:
         if module_key(s) not in keys:

@@ -57,15 +57,38 @@ from estimators._envmodel import (
 )
 
 MODEL_OPTIONS: dict[str, Any] = {"reward": "auto", "prior": 5.0, "k_clip": 5, "memory": True, "warmup": 6,
-                                 "objective": "auto"}
+                                 "objective": "auto", "age": ""}
 OBJECTIVES = ("auto", "sum", "final")
 FINAL_WINDOW = 10  # a final level's rates come from the last 1/10 of the transitions
 DELTA_BYTES = 128e6  # memory for one chunk of targets' per-step DR corrections (float32)
 BOOT_BYTES = 256e6  # memory for one chunk of bootstrap models
 
 
+def age_edges(value: Any) -> tuple[int, ...]:
+    """The `age` option as the landmark-age class edges (`estimators._envmodel.landmark_age`): "" or None for
+    none, else increasing step counts > 0, as "20,100,400", a single integer or a sequence of integers."""
+    if value is None or (isinstance(value, str) and not value.strip()):
+        return ()
+    if isinstance(value, str):
+        parts: Any = value.split(",")
+    elif isinstance(value, int | np.integer) and not isinstance(value, bool):
+        parts = [value]
+    elif isinstance(value, list | tuple):
+        parts = value
+    else:
+        raise EstimatorError(f"age={value!r}: expected increasing step counts > 0, e.g. age=20,100,400")
+    try:
+        edges = tuple(int(str(p).strip()) if not isinstance(p, bool) else -1 for p in parts)
+    except ValueError:
+        edges = ()
+    if not edges or any(e <= 0 for e in edges) or any(b <= a for a, b in zip(edges, edges[1:], strict=False)):
+        raise EstimatorError(f"age={value!r}: expected increasing step counts > 0, e.g. age=20,100,400")
+    return edges
+
+
 def check_model_options(opts: Mapping[str, Any]) -> None:
-    """The model's own options: prior > 0, k_clip and warmup integers >= 0, memory a bool."""
+    """The model's own options: prior > 0, k_clip and warmup integers >= 0, memory a bool, age edges."""
+    age_edges(opts["age"])
     prior, k_clip, memory = opts["prior"], opts["k_clip"], opts["memory"]
     warmup = opts["warmup"]
     if isinstance(warmup, bool) or not isinstance(warmup, int | np.integer) or warmup < 0:
@@ -119,12 +142,12 @@ def model_setup(nb: Neighbourhood, opts: Mapping[str, Any]) -> ModelSetup:
     """Per-behaviour statistics (cached in the neighbourhood) and the targets' chains."""
     check_model_options(opts)
     reward, k_clip, memory = nb.resolve_reward(opts["reward"]), int(opts["k_clip"]), bool(opts["memory"])
-    warmup = int(opts["warmup"])
+    warmup, age = int(opts["warmup"]), age_edges(opts["age"])
     final = final_objective(nb, opts)
     late = max(0, nb.T - 1 - max(1, (nb.T - 1) // FINAL_WINDOW)) if final else 0
-    data = nb.cached(("env_data", reward, k_clip, memory, warmup, final),
+    data = nb.cached(("env_data", reward, k_clip, memory, warmup, final, age),
                      lambda: env_data(nb.traces, nb.behaviour, model_reward(nb, opts, final), k_clip, memory, warmup,
-                                      rate_from=late))
+                                      rate_from=late, age=age))
     own = [data.keys.index(module_key(s)) for s in nb.behaviour.states]
     needed = []  # per target and state: (module, the behaviour module it replaces, or -1 for a new state)
     for t in nb.targets:
@@ -175,7 +198,8 @@ def _chunks(total: int, per_item_bytes: float, budget: float) -> list[slice]:
 
 
 @register_estimator("model", "model-based: learn P(x' | module, x) and reward rates from the traces, propagate "
-                    "the target FSM through them (options prior, k_clip, memory)", MODEL_OPTIONS, needs_rewards=True)
+                    "the target FSM through them (options prior, k_clip, memory, age)", MODEL_OPTIONS,
+                    needs_rewards=True)
 def model(nb: Neighbourhood, opts: Mapping[str, Any]) -> list[RunStats]:
     st = model_setup(nb, opts)
     prior, T, N, K = float(opts["prior"]), nb.T, nb.N, len(nb.targets)

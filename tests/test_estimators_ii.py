@@ -17,7 +17,7 @@ from test_estimators import THREE, subset_runs, with_p
 import estimators.model_based as model_based
 from estimators import EstimatorError, Neighbourhood, estimate
 from estimators._core import _check_options, get_estimator
-from estimators._envmodel import EnvModel, memory_bit
+from estimators._envmodel import EnvModel, env_coding, landmark_age, memory_bit
 from estimators._synthetic import SyntheticEnv, simulate_synthetic, true_mean_score
 from sim.fsm import Behaviour, remove_state
 
@@ -249,6 +249,8 @@ def test_bootstrap_intervals_cover(world):
 
 @pytest.mark.parametrize("name, options, match", [
     ("model", {"prior": 0}, "prior"), ("model", {"k_clip": -1}, "k_clip"), ("model", {"memory": 1}, "memory"),
+    ("model", {"age": "100,20"}, "age"), ("model", {"age": 0}, "age"), ("wdr", {"age": "a,b"}, "age"),
+    ("model", {"age": 1.5}, "age"),
     ("dr", {"window": 0}, "window"), ("mis", {"buckets": 0}, "buckets"), ("mis", {"tail": 1.5}, "tail"),
     ("mis", {"baseline": "yes"}, "baseline"), ("mis", {"gamma": 0.9}, "no option 'gamma'"),
 ])
@@ -268,6 +270,34 @@ def test_reward_auto_uses_the_credit_when_there_is_one(small):
 def test_memory_bit():
     g = np.array([[1, 1, 0, 1, 1, 2, 1, 0]])
     assert memory_bit(g).tolist() == [[0, 0, 1, 1, 1, 0, 0, 1]]
+
+
+def test_landmark_age():
+    g = np.array([[1, 1, 0, 1, 1, 1, 2, 1, 1, 1, 1, 1]])
+    # ages: never seen, never seen, 0, 1, 2, 3, 0, 1, 2, 3, 4, 5; classes split at 2 and 4
+    assert landmark_age(g, (2, 4)).tolist() == [[2, 2, 0, 0, 1, 1, 0, 0, 1, 1, 2, 2]]
+
+
+def test_age_classes_refine_the_environment_states():
+    rng = np.random.default_rng(3)
+    g, n = rng.integers(0, 3, (2, 4, 300)), rng.integers(0, 8, (2, 4, 300))
+    plain, aged = env_coding(g, n, 5, True), env_coding(g, n, 5, True, (3, 10))
+    # every aged state lies in exactly one plain state, and its back-off cells are the plain state's
+    plain_of = {(a, b): None for a, b in zip(aged.x.ravel(), plain.x.ravel(), strict=True)}
+    assert len({a for a, _ in plain_of}) == len(plain_of) == aged.X > plain.X
+    for a, b in plain_of:
+        assert (aged.ground[a], aged.neighbours[a], aged.memory[a]) == \
+            (plain.ground[b], plain.neighbours[b], plain.memory[b])
+    assert set(aged.age.tolist()) <= {0, 1, 2} and not plain.age.any()
+
+
+def test_age_option_runs_and_changes_the_model(small):
+    plain = estimate("model", THREE, [DRASTIC, REMOVAL], small)
+    aged = estimate("model", THREE, [DRASTIC, REMOVAL], small, age="5,20")
+    assert estimate("model", THREE, [DRASTIC, REMOVAL], small, age=[5, 20])[0].value == aged[0].value
+    assert all(np.isfinite(p.value) for p in aged) and [p.value for p in aged] != [p.value for p in plain]
+    wdr_aged, wdr = (estimate("wdr", THREE, [DRASTIC], small, **o)[0].value for o in ({"age": 20}, {}))
+    assert wdr_aged != wdr
 
 
 # ---------------------------------------------------------------------------------------------

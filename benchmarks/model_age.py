@@ -1,0 +1,113 @@
+"""A preregistered test of the model family on removals (issue 10, item 3): the environment model given a
+stand-in for position.
+
+The model (`estimators.model_based`) learns how the world answers each behaviour module in the environment
+state x = (ground, neighbours, memory). That x holds no position, so a state's learned answer (how soon the
+ground changes, how often a deposit follows) is its answer in the places the base's robots were when in it;
+a removal moves robots into other states in other places, and the model transfers the old answers. On the
+foraging elites' removals it ranks at -0.11 (within-base Spearman), against rdwis's 0.86
+(docs/estimators.md, "The model family on removals"). The traces hold no position, but they do hold how
+long ago a robot last stood on a non-gray floor (nest, source, spot, shelter): how far it has wandered
+from the last landmark it saw. The option `age=20,100,400` adds that age, in four classes split at 20,
+100 and 400 steps (2, 10 and 40 s: just left, about a metre away at the e-puck's speed, far), to x; the
+back-off cells drop it, so a thin aged cell falls back to the plain model's answer.
+
+Preregistered in the commit that added this file, before any value of it was computed on an experiment's
+traces: `model-age` = `model age=20,100,400` and `wdr-age` = `wdr age=20,100,400`; no other edges are
+tried. The test: within-base Spearman on every prediction experiment's removals (foraging, aggregation,
+shelter: 8 bases each), paired over the bases against `model` and `wdr` as committed in results.csv. The
+age *helps the model family on removals* if `model-age` less `model`, pooled over the three missions'
+bases, has a 95 % bootstrap interval above 0; it *makes the model family useful there* only if it is
+also not below `rdwis` (the best IS ranking of removals) paired the same way. The other kinds are shown to
+see what the age costs elsewhere. The base traces come from each report's RunStore, re-simulated on the
+report's seeds where missing; `model` recomputed from them must equal the committed model_pred.
+
+    .venv/bin/python benchmarks/model_age.py   # writes benchmarks/results/model_age.txt
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from benchmarks import dwis_variants as dv  # noqa: E402
+from benchmarks import thesis_experiments as te  # noqa: E402
+from estimators import group_bootstrap_interval, within_spearman  # noqa: E402
+from sim.errors import PfsmError  # noqa: E402
+
+AGE = "20,100,400"  # fixed before any value was computed (the module's docstring)
+CANDIDATES = {"model-age": ("model", {"age": AGE}), "wdr-age": ("wdr", {"age": AGE})}
+AGAINST = {"model-age": "model", "wdr-age": "wdr"}
+COMPARED = ("model", "wdr", "dr", "rdwis", "ire", "dwis", "dawis")  # committed columns, for comparison
+
+
+def paired_line(rows: list[dict], kind: str, a: str, b: str) -> tuple[str, list[float]]:
+    """`a` less `b` in within-base Spearman on `kind`, paired over the bases where both are defined."""
+    sel = [r for r in rows if r["kind"] == kind]
+    groups = [r["base"] for r in sel]
+    va = within_spearman(te._col(sel, "measured_mean"), te._col(sel, f"{a}_pred"), groups)
+    vb = within_spearman(te._col(sel, "measured_mean"), te._col(sel, f"{b}_pred"), groups)
+    diff = [va[g] - vb[g] for g in va if g in vb]
+    mean = float(np.mean(diff)) if diff else float("nan")
+    return f"{a} less {b} {te.fmt(mean)} {te._interval(group_bootstrap_interval(diff))} over {len(diff)} bases", diff
+
+
+def main(argv: list[str] | None = None) -> Path:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--missions", nargs="+", choices=te.MISSIONS, default=list(te.MISSIONS))
+    ap.add_argument("--runs-root", type=Path, default=ROOT / "benchmarks/runs")
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--out", type=Path, default=ROOT / "benchmarks/results/model_age.txt")
+    args = ap.parse_args(argv)
+    started = time.time()
+    lines = [f"The model family with a landmark age (issue 10, item 3; {datetime.date.today()}; "
+             f"benchmarks/model_age.py): " + ", ".join(f"{n} = {e} age={o['age']}" for n, (e, o) in CANDIDATES.items()),
+             "", "Within-base Spearman per kind, 95% percentile-bootstrap interval over bases (bases counted); "
+             "differences paired over the same bases; NSE medians.", ""]
+    names = (*CANDIDATES, *COMPARED)
+    pooled: dict[str, list[float]] = {}
+    with ProcessPoolExecutor(args.workers) as pool:
+        for mission in args.missions:
+            report = ROOT / "docs/results" / f"prediction-{mission}"
+            t0 = time.time()
+            rows = dv.predictions(mission, report, args.runs_root, pool, CANDIDATES, check="model")
+            lines.append(f"## {mission}: {len({r['base'] for r in rows})} bases ({time.time() - t0:.0f} s)")
+            lines += dv.spearman_lines(rows, names, candidates=(), against="model")
+            for kind in te.kinds_of(rows):
+                cells = []
+                for cand, base in (*AGAINST.items(), ("model-age", "rdwis"), ("model-age", "ire")):
+                    text, diff = paired_line(rows, kind, cand, base)
+                    cells.append(text)
+                    pooled.setdefault(f"{kind}: {cand} less {base}", []).extend(diff)
+                lines.append(f"- {kind}: " + "; ".join(cells))
+            for kind in te.kinds_of(rows):
+                sel = [r for r in rows if r["kind"] == kind]
+                lines.append(f"- NSE median, {kind}: " + ", ".join(f"{n} {te.fmt(te.nse_median(sel, n))}"
+                                                                   for n in names))
+            lines.append("")
+            print("\n".join(lines[-12:]), flush=True)
+    lines.append(f"## Pooled over {', '.join(args.missions)}")
+    for label, diff in pooled.items():
+        lines.append(f"- {label}: {te.fmt(float(np.mean(diff)) if diff else float('nan'))} "
+                     f"{te._interval(group_bootstrap_interval(diff))} over {len(diff)} bases")
+    lines += ["", f"Wall time {time.time() - started:.0f} s (re-simulated base runs included)."]
+    args.out.write_text("\n".join(lines) + "\n")
+    print("\n".join(lines), flush=True)
+    return args.out
+
+
+if __name__ == "__main__":
+    try:
+        main()
+    except PfsmError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        sys.exit(2)
