@@ -1,5 +1,5 @@
-"""A preregistered test of the model family on removals (issue 10, item 3): the environment model given a
-stand-in for position.
+"""Two preregistered tests of the model family on removals (issue 10, item 3): the environment model given a
+stand-in for position (`--test landmark`), then the time since the robot entered its state (`--test entry`).
 
 The model (`estimators.model_based`) learns how the world answers each behaviour module in the environment
 state x = (ground, neighbours, memory). That x holds no position, so a state's learned answer (how soon the
@@ -22,7 +22,22 @@ also not below `rdwis` (the best IS ranking of removals) paired the same way. Th
 see what the age costs elsewhere. The base traces come from each report's RunStore, re-simulated on the
 report's seeds where missing; `model` recomputed from them must equal the committed model_pred.
 
-    .venv/bin/python benchmarks/model_age.py   # writes benchmarks/results/model_age.txt
+The landmark age failed its test (benchmarks/results/model_age.txt: -0.07 [-0.18, 0.01] against `model`
+on removals over 24 bases; it barely moves any prediction). Reading the failures again: AutoMoDe's
+exploration resets its turn on every state entry, so an FSM whose transitions fire often (the elites' fixed
+probabilities of 0.2 to 0.4 per step) walks straighter than each of its modules alone, and a removal that
+changes how often robots re-enter changes that, which no environment state holds. The option
+`entry_age=1,2,4,16` adds the steps since entry, in five classes (the entry step, the first checked step,
+steps 2-3, 4-15, 16 on), to x; the chains reset it on every entry (`Chains.reset`), and the model learns
+how the world answers each module at each age. In the synthetic world with a reward for fresh entries
+(tests: `test_entry_age_learns_a_world_that_remembers_the_entry`) unit-width classes recover the truth and
+coarser ones approach it. Preregistered in the commit that added this paragraph, after the landmark result
+and before any value of it was computed on an experiment's traces: `model-entry` = `model
+entry_age=1,2,4,16` (the test: as above, `model-entry` less `model` on removals pooled over the three
+missions), and `wdr-entry` = `wdr entry_age=1,2,4,16`; no other edges are tried.
+
+    .venv/bin/python benchmarks/model_age.py --test landmark   # writes benchmarks/results/model_age.txt
+    .venv/bin/python benchmarks/model_age.py --test entry      # writes benchmarks/results/model_entry_age.txt
 """
 
 from __future__ import annotations
@@ -44,9 +59,12 @@ from benchmarks import thesis_experiments as te  # noqa: E402
 from estimators import group_bootstrap_interval, within_spearman  # noqa: E402
 from sim.errors import PfsmError  # noqa: E402
 
-AGE = "20,100,400"  # fixed before any value was computed (the module's docstring)
-CANDIDATES = {"model-age": ("model", {"age": AGE}), "wdr-age": ("wdr", {"age": AGE})}
-AGAINST = {"model-age": "model", "wdr-age": "wdr"}
+AGE, ENTRY_AGE = "20,100,400", "1,2,4,16"  # each fixed before any value was computed (the module's docstring)
+TESTS = {  # test -> candidates (name -> the estimator and its options), their output
+    "landmark": ({"model-age": ("model", {"age": AGE}), "wdr-age": ("wdr", {"age": AGE})}, "model_age.txt"),
+    "entry": ({"model-entry": ("model", {"entry_age": ENTRY_AGE}), "wdr-entry": ("wdr", {"entry_age": ENTRY_AGE})},
+              "model_entry_age.txt"),
+}
 COMPARED = ("model", "wdr", "dr", "rdwis", "ire", "dwis", "dawis")  # committed columns, for comparison
 
 
@@ -66,25 +84,31 @@ def main(argv: list[str] | None = None) -> Path:
     ap.add_argument("--missions", nargs="+", choices=te.MISSIONS, default=list(te.MISSIONS))
     ap.add_argument("--runs-root", type=Path, default=ROOT / "benchmarks/runs")
     ap.add_argument("--workers", type=int, default=2)
-    ap.add_argument("--out", type=Path, default=ROOT / "benchmarks/results/model_age.txt")
+    ap.add_argument("--test", choices=list(TESTS), default="entry")
+    ap.add_argument("--out", type=Path, help="default benchmarks/results/<the test's file>")
     args = ap.parse_args(argv)
+    candidates, filename = TESTS[args.test]
+    against = {n: e for n, (e, _) in candidates.items()}
+    model_candidate = next(n for n, e in against.items() if e == "model")
+    out = args.out or ROOT / "benchmarks/results" / filename
     started = time.time()
-    lines = [f"The model family with a landmark age (issue 10, item 3; {datetime.date.today()}; "
-             f"benchmarks/model_age.py): " + ", ".join(f"{n} = {e} age={o['age']}" for n, (e, o) in CANDIDATES.items()),
+    lines = [f"The model family with an age class (issue 10, item 3, test {args.test!r}; {datetime.date.today()}; "
+             f"benchmarks/model_age.py): " + ", ".join(f"{n} = {e} " + " ".join(f"{k}={v}" for k, v in o.items())
+                                                       for n, (e, o) in candidates.items()),
              "", "Within-base Spearman per kind, 95% percentile-bootstrap interval over bases (bases counted); "
              "differences paired over the same bases; NSE medians.", ""]
-    names = (*CANDIDATES, *COMPARED)
+    names = (*candidates, *COMPARED)
     pooled: dict[str, list[float]] = {}
     with ProcessPoolExecutor(args.workers) as pool:
         for mission in args.missions:
             report = ROOT / "docs/results" / f"prediction-{mission}"
             t0 = time.time()
-            rows = dv.predictions(mission, report, args.runs_root, pool, CANDIDATES, check="model")
+            rows = dv.predictions(mission, report, args.runs_root, pool, candidates, check="model")
             lines.append(f"## {mission}: {len({r['base'] for r in rows})} bases ({time.time() - t0:.0f} s)")
             lines += dv.spearman_lines(rows, names, candidates=(), against="model")
             for kind in te.kinds_of(rows):
                 cells = []
-                for cand, base in (*AGAINST.items(), ("model-age", "rdwis"), ("model-age", "ire")):
+                for cand, base in (*against.items(), (model_candidate, "rdwis"), (model_candidate, "ire")):
                     text, diff = paired_line(rows, kind, cand, base)
                     cells.append(text)
                     pooled.setdefault(f"{kind}: {cand} less {base}", []).extend(diff)
@@ -100,9 +124,9 @@ def main(argv: list[str] | None = None) -> Path:
         lines.append(f"- {label}: {te.fmt(float(np.mean(diff)) if diff else float('nan'))} "
                      f"{te._interval(group_bootstrap_interval(diff))} over {len(diff)} bases")
     lines += ["", f"Wall time {time.time() - started:.0f} s (re-simulated base runs included)."]
-    args.out.write_text("\n".join(lines) + "\n")
+    out.write_text("\n".join(lines) + "\n")
     print("\n".join(lines), flush=True)
-    return args.out
+    return out
 
 
 if __name__ == "__main__":

@@ -59,13 +59,16 @@ def module_key(state: State) -> ModuleKey:
 class EnvCoding:
     """Every step's environment state as one integer, and what each integer means.
 
-    `x` (runs, robots, steps) indexes the X distinct (ground, neighbours, memory, age class) tuples seen
-    in the traces; `cell_b` / `cell_c` map x to its back-off cells (which drop the age class),
-    `parent_b` maps a B cell to its C cell, and `single_b` marks x whose B cell holds x alone
-    (n < k_clip and no age classes: no separate level there).
+    `x` (runs, robots, steps) indexes the X (ground, neighbours, memory, age class) tuples (the triples seen
+    in the traces, each with every age class); `x_next` (runs, robots, steps - 1) is what step t's
+    transition is learned towards (see `env_coding`); `cell_b` / `cell_c` map x to its back-off cells
+    (which drop the age class), `parent_b` maps a B cell to its C cell, `single_b` marks x whose B cell
+    holds x alone (n < k_clip and no age classes: no separate level there), and `reset[x]` is the x a
+    robot has on entering a state (x itself, or its entry-age-0 twin).
     """
 
     x: npt.NDArray[np.int32]
+    x_next: npt.NDArray[np.int32]
     ground: IntArray
     neighbours: IntArray
     memory: IntArray
@@ -74,6 +77,7 @@ class EnvCoding:
     cell_c: IntArray
     parent_b: IntArray
     single_b: npt.NDArray[np.bool_]
+    reset: IntArray
 
     @property
     def X(self) -> int:
@@ -89,6 +93,11 @@ def memory_bit(ground: npt.NDArray[np.integer]) -> npt.NDArray[np.int64]:
     return ((last >= 0) & (g_last == 0)).astype(np.int64)
 
 
+def age_classes(age: npt.NDArray[np.integer], edges: Sequence[int]) -> npt.NDArray[np.int64]:
+    """Class i of an age: edges[i-1] <= age < edges[i] (class 0 below edges[0], the last from edges[-1] on)."""
+    return np.searchsorted(np.asarray(edges, dtype=np.int64), age, side="right").astype(np.int64)
+
+
 def landmark_age(ground: npt.NDArray[np.integer], edges: Sequence[int]) -> npt.NDArray[np.int64]:
     """The age class of every step: the steps since the last non-gray ground class (0 on one), counted in
     classes split at `edges` (class i: edges[i-1] <= age < edges[i]); a robot that has seen none is in the
@@ -96,22 +105,50 @@ def landmark_age(ground: npt.NDArray[np.integer], edges: Sequence[int]) -> npt.N
     T = ground.shape[-1]
     t = np.arange(T, dtype=np.int64)
     last = np.maximum.accumulate(np.where(ground != 1, t, -1), axis=-1)
-    age = np.where(last >= 0, t - last, np.iinfo(np.int64).max)
-    return np.searchsorted(np.asarray(edges, dtype=np.int64), age, side="right").astype(np.int64)
+    return age_classes(np.where(last >= 0, t - last, np.iinfo(np.int64).max), edges)
+
+
+def steps_since_entry(checked: npt.NDArray[np.bool_]) -> npt.NDArray[np.int64]:
+    """The steps since the robot entered its current state (0 on an entry step: `checked` False, t = 0
+    included)."""
+    T = checked.shape[-1]
+    t = np.arange(T, dtype=np.int64)
+    return t - np.maximum.accumulate(np.where(checked, -1, t), axis=-1)
 
 
 def env_coding(ground: npt.NDArray[np.integer], neighbours: npt.NDArray[np.integer], k_clip: int,
-               memory: bool, age: Sequence[int] = ()) -> EnvCoding:
-    """Code the traces' (ground, neighbours[, memory][, age class]) of every step; see `EnvCoding`."""
+               memory: bool, age: Sequence[int] = (), checked: npt.NDArray[np.bool_] | None = None,
+               entry_age: Sequence[int] = ()) -> EnvCoding:
+    """Code the traces' (ground, neighbours[, memory][, age class]) of every step; see `EnvCoding`.
+
+    The age class is the landmark age (`age` edges) or the entry age (`entry_age` edges: steps since the
+    robot entered its state, from `checked`), at most one of them. x is the product of the (ground,
+    neighbours, memory) triples seen and every age class, so that every x has an entry-age-0 twin to which
+    an entry resets it. `x_next`, what the transitions are learned towards, holds the next step's triple with
+    the age class the robot would reach by staying: the entry-age reset is the target FSM's doing, applied
+    by the chains (`Chains.reset`), not the world's.
+    """
+    if age and entry_age:
+        raise ValueError("a landmark age and an entry age at once")
     g = ground.astype(np.int64)
     n = neighbours.astype(np.int64)
     mem = memory_bit(g) if memory else np.zeros_like(g)
-    n_ages = len(age) + 1
-    ages = landmark_age(g, age) if age else np.zeros_like(g)
+    if entry_age:
+        if checked is None:
+            raise ValueError("an entry age needs the traces' checked flags")
+        since = steps_since_entry(np.asarray(checked, dtype=bool))
+        edges, ages, ages_next, resets = entry_age, age_classes(since, entry_age), \
+            age_classes(since[..., :-1] + 1, entry_age), True
+    else:
+        edges, resets = age, False
+        ages = landmark_age(g, age) if age else np.zeros_like(g)
+        ages_next = ages[..., 1:]
+    A = len(edges) + 1
     n_span = int(n.max(initial=0)) + 1
-    raw = ((g * n_span + n) * 2 + mem) * n_ages + ages
-    values, inverse = np.unique(raw, return_inverse=True)
-    xa, values = values % n_ages, values // n_ages
+    values, inverse = np.unique((g * n_span + n) * 2 + mem, return_inverse=True)
+    inverse = inverse.reshape(g.shape).astype(np.int64)
+    values = np.repeat(values, A)
+    xa = np.tile(np.arange(A, dtype=np.int64), values.size // A)
     xg, xn, xm = values // 2 // n_span, values // 2 % n_span, values % 2
     b_raw = (xg * (k_clip + 1) + np.minimum(xn, k_clip)) * 2 + xm
     b_values, cell_b = np.unique(b_raw, return_inverse=True)
@@ -119,8 +156,11 @@ def env_coding(ground: npt.NDArray[np.integer], neighbours: npt.NDArray[np.integ
     c_values, cell_c = np.unique(c_raw, return_inverse=True)
     parent_b = np.searchsorted(c_values, b_values // 2 // (k_clip + 1) * 2 + b_values % 2)
     single_b = np.bincount(cell_b, minlength=b_values.size)[cell_b] == 1
-    return EnvCoding(inverse.reshape(g.shape).astype(np.int32), xg, xn, xm, xa, cell_b.astype(np.int64),
-                     cell_c.astype(np.int64), parent_b.astype(np.int64), single_b)
+    X = values.size
+    reset = np.arange(X) // A * A if resets else np.arange(X)
+    return EnvCoding((inverse * A + ages).astype(np.int32), (inverse[..., 1:] * A + ages_next).astype(np.int32),
+                     xg, xn, xm, xa, cell_b.astype(np.int64), cell_c.astype(np.int64), parent_b.astype(np.int64),
+                     single_b, reset.astype(np.int64))
 
 
 @dataclass(frozen=True)
@@ -155,10 +195,10 @@ def time_class(t: int, warmup: int) -> int:
 
 
 def env_data(traces: Any, behaviour: FSM, step_reward: FloatArray, k_clip: int, memory: bool,
-             warmup: int = 0, rate_from: int = 0, age: Sequence[int] = ()) -> EnvData:
+             warmup: int = 0, rate_from: int = 0, age: Sequence[int] = (), entry_age: Sequence[int] = ()) -> EnvData:
     """Collect `EnvData` from a TraceSet of `behaviour`; `step_reward` is the per-robot reward
     (runs, 1 | robots, steps); the rates use the reward records of the transitions t >= rate_from."""
-    coding = env_coding(traces.ground, traces.neighbours, k_clip, memory, age)
+    coding = env_coding(traces.ground, traces.neighbours, k_clip, memory, age, traces.checked, entry_age)
     keys: list[ModuleKey] = []
     for s in behaviour.states:
         if module_key(s) not in keys:
@@ -176,7 +216,7 @@ def env_data(traces: Any, behaviour: FSM, step_reward: FloatArray, k_clip: int, 
         run = np.broadcast_to(np.arange(E).reshape(E, 1, 1), m.shape)
         tau = np.minimum(np.arange(T - 1), W)
         cell = ((run * (W + 1) + tau) * M + m) * X + x[..., :-1]
-        counts = np.bincount((cell * X + x[..., 1:]).ravel(), minlength=E * (W + 1) * M * X * X
+        counts = np.bincount((cell * X + coding.x_next).ravel(), minlength=E * (W + 1) * M * X * X
                              ).astype(np.float64).reshape(E, W + 1, M, X, X)
         late = np.broadcast_to(np.arange(T - 1) >= rate_from, cell.shape)
         reward = np.bincount(cell[late], weights=r[..., 1:][np.broadcast_to(late, r[..., 1:].shape)],
@@ -324,10 +364,15 @@ def fit(data: EnvData, table: ModuleTable, weights: FloatArray, prior: float) ->
 class Chains:
     """K target FSMs padded to S states: F[k, j, j', x] = P(j -> j' | checked step, x) (exact AutoMoDe
     marginal at x's ground and neighbour count; padding states stay put), module[k, j] into the
-    ModuleTable."""
+    ModuleTable, and reset[x]: the environment state of a robot entering a state at x
+    (`EnvCoding.reset`; None: x itself)."""
 
     F: FloatArray
     module: IntArray
+    reset: IntArray | None = None
+
+    def part(self, rows: slice) -> Chains:
+        return Chains(self.F[rows], self.module[rows], self.reset)
 
     @property
     def K(self) -> int:
@@ -350,16 +395,19 @@ def chains(tables: Sequence[FloatArray], modules: Sequence[Sequence[int]], codin
         F[k, :s, :s] = np.moveaxis(tab[:, n, coding.ground, :], 1, 2)
         F[k, s:, s:] = np.eye(S - s)[:, :, None]
         mod[k, :s] = ms
-    return Chains(F, mod)
+    identity = bool(np.array_equal(coding.reset, np.arange(X)))
+    return Chains(F, mod, None if identity else coding.reset)
 
 
 def _groups(module: IntArray) -> list[tuple[int, tuple[IntArray, IntArray]]]:
     return [(int(m), np.nonzero(module == m)) for m in np.unique(module)]
 
 
-def _successor_values(lam: FloatArray, same: npt.NDArray[np.bool_]) -> FloatArray:
-    """L[k, j, j', x] = lam[k, j', e', x] with e' = 0 if j' == j (stayed: checks next step) else 1 (entry)."""
-    return np.where(same[None, :, :, None], lam[:, None, :, 0, :], lam[:, None, :, 1, :])
+def _successor_values(lam: FloatArray, same: npt.NDArray[np.bool_], reset: IntArray | None = None) -> FloatArray:
+    """L[k, j, j', x] = lam[k, j', e', x] with e' = 0 if j' == j (stayed: checks next step) else 1 (entry,
+    at x's entry twin reset[x])."""
+    entering = lam[:, None, :, 1, :] if reset is None else lam[:, None, :, 1, :][..., reset]
+    return np.where(same[None, :, :, None], lam[:, None, :, 0, :], entering)
 
 
 StepHook = Callable[[int, FloatArray, FloatArray, FloatArray], None]
@@ -389,7 +437,7 @@ def backward(env: FloatArray, rate: FloatArray, ch: Chains, T: int, hook: StepHo
     for t in range(T - 2, -1, -1):
         tau = time_class(t, warm)
         Rt = rates[tau] if not final_only or t == T - 2 else np.zeros_like(rates[tau])
-        L = _successor_values(lam, same)
+        L = _successor_values(lam, same, ch.reset)
         for m, (kk, jj) in groups:
             W[kk, jj] = (L[kk, jj].reshape(-1, X) @ env[tau, m].T).reshape(-1, S, X)
         if hook is not None:
@@ -429,7 +477,7 @@ def adjoint(env: FloatArray, rate: FloatArray, ch: Chains, T: int, start: FloatA
     diag = np.arange(S)
     for lo in range(0, K, chunk):
         part = slice(lo, min(K, lo + chunk))
-        sub = Chains(ch.F[part], ch.module[part])
+        sub = ch.part(part)
         kc = sub.K
         lam0, lams = backward(env, rate, sub, T, keep=True, final_only=final_only)
         lam_first[part] = lam0
@@ -445,7 +493,7 @@ def adjoint(env: FloatArray, rate: FloatArray, ch: Chains, T: int, start: FloatA
             q, m_next = source(t, part) if source is not None else (None, None)
             if q is not None:
                 y -= q
-            Gj[tau] += np.swapaxes(y, 2, 3) @ _successor_values(lams[t + 1], same)
+            Gj[tau] += np.swapaxes(y, 2, 3) @ _successor_values(lams[t + 1], same, sub.reset)
             if not final_only or t == T - 2:
                 Grj[tau] += y.sum(axis=2)
             for m, (kk, jj) in groups:
@@ -454,6 +502,10 @@ def adjoint(env: FloatArray, rate: FloatArray, ch: Chains, T: int, start: FloatA
             stay = z[:, diag, diag, :]
             nxt[:, :, 0, :] = stay
             nxt[:, :, 1, :] = z.sum(axis=1) - stay
+            if sub.reset is not None:  # the robots entering a state move to their x's entry twin
+                entered = np.zeros_like(stay)
+                np.add.at(entered, (slice(None), slice(None), sub.reset), nxt[:, :, 1, :])
+                nxt[:, :, 1, :] = entered
             d = nxt if m_next is None else nxt + m_next
         rows = np.arange(lo, lo + kc)
         for tau in range(n_tau):

@@ -12,6 +12,11 @@ exact here: the true mean score of any target is what simulating it gives.
 command chosen at t-1 moves the robot before step t's sensing); step 0 follows `start_behaviour`.
 With lag=1, (ground, neighbours) is exactly the Markov chain driven by the executed module that
 the model-based estimators assume.
+
+`fresh` > 0: a module that has run for fewer than `fresh` steps since its state was entered earns
+`fresh_reward[behaviour]` more reward probability, as AutoMoDe's exploration resets its turn on entry:
+the world then depends on the time since entry, which (ground, neighbours) does not hold and the
+model's `entry_age` classes do.
 """
 
 from __future__ import annotations
@@ -45,6 +50,8 @@ class SyntheticEnv:
          [0.03, 0.02, 0.03], [0.01, 0.0, 0.01]]))  # (6, 3): P(reward 1 | behaviour, ground)
     lag: int = 0  # 1: step t's sensors and reward follow the module run at t-1 (physical timing)
     start_behaviour: int = 1  # with lag=1, the module behind step 0 (nothing has run yet: stop)
+    fresh: int = 0  # steps after a state's entry during which its module earns fresh_reward more
+    fresh_reward: tuple[float, ...] = (0.0,) * 6  # per behaviour
 
 
 def simulate_synthetic(fsm: FSM, *, runs: int, robots: int, steps: int, seed: int | np.random.Generator = 0,
@@ -72,21 +79,27 @@ def simulate_synthetic(fsm: FSM, *, runs: int, robots: int, steps: int, seed: in
     g = np.ones(R, np.int64)  # gray before the first step
     entry = np.ones(R, bool)
     previous = np.full(R, -1, np.int64)  # the state at t-1 (-1 before the start)
+    age = np.zeros(R, np.int64)  # steps since the current state was entered
+    previous_age = np.full(R, steps, np.int64)
+    fresh_reward = np.asarray(env.fresh_reward, dtype=np.float64)
     for t in range(steps):
         if env.lag == 0:
-            beh = codes[s]
+            beh, driver_age = codes[s], age
         else:
             beh = np.where(previous >= 0, codes[np.maximum(previous, 0)], env.start_behaviour)
+            driver_age = previous_age
         g = (rng.random(R)[:, None] < cum_ground[beh, g]).argmax(axis=1)
         n = rng.binomial(env.max_neighbours, rate[beh])
-        credit[:, t] = rng.random(R) < env.reward[beh, g]
+        p_reward = env.reward[beh, g] + np.where(driver_age < env.fresh, fresh_reward[beh], 0.0)
+        credit[:, t] = rng.random(R) < p_reward
         f, nxt = sample_transitions(cond, targets, s, n, g, rng)
         f = np.where(entry, -1, f)
         nxt = np.where(entry, s, nxt)
         state[:, t], next_state[:, t], checked[:, t], fired[:, t] = s, nxt, ~entry, f
         neighbours[:, t], ground[:, t] = n, g
         entry = nxt != s
-        previous = s
+        previous, previous_age = s, age
+        age = np.where(entry, 0, age + 1)
         s = nxt
 
     def stack(a: np.ndarray) -> np.ndarray:

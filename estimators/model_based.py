@@ -57,16 +57,16 @@ from estimators._envmodel import (
 )
 
 MODEL_OPTIONS: dict[str, Any] = {"reward": "auto", "prior": 5.0, "k_clip": 5, "memory": True, "warmup": 6,
-                                 "objective": "auto", "age": ""}
+                                 "objective": "auto", "age": "", "entry_age": ""}
 OBJECTIVES = ("auto", "sum", "final")
 FINAL_WINDOW = 10  # a final level's rates come from the last 1/10 of the transitions
 DELTA_BYTES = 128e6  # memory for one chunk of targets' per-step DR corrections (float32)
 BOOT_BYTES = 256e6  # memory for one chunk of bootstrap models
 
 
-def age_edges(value: Any) -> tuple[int, ...]:
-    """The `age` option as the landmark-age class edges (`estimators._envmodel.landmark_age`): "" or None for
-    none, else increasing step counts > 0, as "20,100,400", a single integer or a sequence of integers."""
+def age_edges(value: Any, option: str = "age") -> tuple[int, ...]:
+    """The `age` or `entry_age` option as age class edges (`estimators._envmodel.env_coding`): "" or None
+    for none, else increasing step counts > 0, as "20,100,400", a single integer or a sequence of integers."""
     if value is None or (isinstance(value, str) and not value.strip()):
         return ()
     if isinstance(value, str):
@@ -76,19 +76,21 @@ def age_edges(value: Any) -> tuple[int, ...]:
     elif isinstance(value, list | tuple):
         parts = value
     else:
-        raise EstimatorError(f"age={value!r}: expected increasing step counts > 0, e.g. age=20,100,400")
+        raise EstimatorError(f"{option}={value!r}: expected increasing step counts > 0, e.g. {option}=20,100,400")
     try:
         edges = tuple(int(str(p).strip()) if not isinstance(p, bool) else -1 for p in parts)
     except ValueError:
         edges = ()
     if not edges or any(e <= 0 for e in edges) or any(b <= a for a, b in zip(edges, edges[1:], strict=False)):
-        raise EstimatorError(f"age={value!r}: expected increasing step counts > 0, e.g. age=20,100,400")
+        raise EstimatorError(f"{option}={value!r}: expected increasing step counts > 0, e.g. {option}=20,100,400")
     return edges
 
 
 def check_model_options(opts: Mapping[str, Any]) -> None:
-    """The model's own options: prior > 0, k_clip and warmup integers >= 0, memory a bool, age edges."""
-    age_edges(opts["age"])
+    """The model's own options: prior > 0, k_clip and warmup integers >= 0, memory a bool, age edges (a
+    landmark age or an entry age, not both)."""
+    if age_edges(opts["age"]) and age_edges(opts["entry_age"], "entry_age"):
+        raise EstimatorError(f"age={opts['age']!r} and entry_age={opts['entry_age']!r}: one age class at most")
     prior, k_clip, memory = opts["prior"], opts["k_clip"], opts["memory"]
     warmup = opts["warmup"]
     if isinstance(warmup, bool) or not isinstance(warmup, int | np.integer) or warmup < 0:
@@ -142,12 +144,12 @@ def model_setup(nb: Neighbourhood, opts: Mapping[str, Any]) -> ModelSetup:
     """Per-behaviour statistics (cached in the neighbourhood) and the targets' chains."""
     check_model_options(opts)
     reward, k_clip, memory = nb.resolve_reward(opts["reward"]), int(opts["k_clip"]), bool(opts["memory"])
-    warmup, age = int(opts["warmup"]), age_edges(opts["age"])
+    warmup, age, entry_age = int(opts["warmup"]), age_edges(opts["age"]), age_edges(opts["entry_age"], "entry_age")
     final = final_objective(nb, opts)
     late = max(0, nb.T - 1 - max(1, (nb.T - 1) // FINAL_WINDOW)) if final else 0
-    data = nb.cached(("env_data", reward, k_clip, memory, warmup, final, age),
+    data = nb.cached(("env_data", reward, k_clip, memory, warmup, final, age, entry_age),
                      lambda: env_data(nb.traces, nb.behaviour, model_reward(nb, opts, final), k_clip, memory, warmup,
-                                      rate_from=late, age=age))
+                                      rate_from=late, age=age, entry_age=entry_age))
     own = [data.keys.index(module_key(s)) for s in nb.behaviour.states]
     needed = []  # per target and state: (module, the behaviour module it replaces, or -1 for a new state)
     for t in nb.targets:
@@ -198,7 +200,7 @@ def _chunks(total: int, per_item_bytes: float, budget: float) -> list[slice]:
 
 
 @register_estimator("model", "model-based: learn P(x' | module, x) and reward rates from the traces, propagate "
-                    "the target FSM through them (options prior, k_clip, memory, age)", MODEL_OPTIONS,
+                    "the target FSM through them (options prior, k_clip, memory, age, entry_age)", MODEL_OPTIONS,
                     needs_rewards=True)
 def model(nb: Neighbourhood, opts: Mapping[str, Any]) -> list[RunStats]:
     st = model_setup(nb, opts)
@@ -270,7 +272,7 @@ def _corrections(nb: Neighbourhood, st: ModelSetup, m: EnvModel, opts: Mapping[s
     for part in _chunks(len(nb.targets), 5.0 * EN * T, DELTA_BYTES):
         ks = range(len(nb.targets))[part]
         kc = len(ks)
-        sub = Chains(st.chains.F[part], st.chains.module[part])
+        sub = st.chains.part(part)
         maps = np.stack([nb.targets[k].state_map for k in ks]).astype(np.int8)  # (kc, S_b), -1 = removed
         ms = np.ascontiguousarray(np.moveaxis(maps[:, state], 0, 1))  # (T, kc, EN) target state of every step
         delta = np.zeros((max(T - 1, 0), kc, EN), dtype=np.float32)

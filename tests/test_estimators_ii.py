@@ -17,7 +17,7 @@ from test_estimators import THREE, subset_runs, with_p
 import estimators.model_based as model_based
 from estimators import EstimatorError, Neighbourhood, estimate
 from estimators._core import _check_options, get_estimator
-from estimators._envmodel import EnvModel, env_coding, landmark_age, memory_bit
+from estimators._envmodel import EnvModel, env_coding, landmark_age, memory_bit, steps_since_entry
 from estimators._synthetic import SyntheticEnv, simulate_synthetic, true_mean_score
 from sim.fsm import Behaviour, remove_state
 
@@ -178,15 +178,16 @@ def _swapped_model(data, table, weights, prior):
 _REAL_FIT = model_based.fit
 
 
-@pytest.mark.parametrize("wrong", [_constant_model, _swapped_model])
-def test_dr_is_unbiased_with_a_wrong_model(dr_world, monkeypatch, wrong):
+@pytest.mark.parametrize("wrong, options", [(_constant_model, {}), (_swapped_model, {}),
+                                            (_swapped_model, {"entry_age": "1,3"})])
+def test_dr_is_unbiased_with_a_wrong_model(dr_world, monkeypatch, wrong, options):
     """Full weights, per-robot credit of independent robots: DR within 4 batch SEs of the truth even
     though the model alone is off (checked: the wrong model's own prediction misses by > 4 SEs)."""
     (truth, se_truth), traces = dr_world
     monkeypatch.setattr(model_based, "fit", wrong)
     parts = np.array_split(np.arange(traces.runs), 20)
-    values = [estimate("dr", THREE, [MILD], subset_runs(traces, p))[0].value for p in parts]
-    value = estimate("dr", THREE, [MILD], traces)[0].value
+    values = [estimate("dr", THREE, [MILD], subset_runs(traces, p), **options)[0].value for p in parts]
+    value = estimate("dr", THREE, [MILD], traces, **options)[0].value
     se = float(np.std(values, ddof=1) / np.sqrt(len(parts)))
     assert abs(value - truth) <= 4 * np.hypot(se, se_truth), (value, truth, se)
     wrong_model = estimate("model", THREE, [MILD], traces)[0].value
@@ -199,7 +200,8 @@ def test_dr_is_unbiased_with_a_wrong_model(dr_world, monkeypatch, wrong):
 
 @pytest.mark.parametrize("name, options", [("mis", {}), ("mis", {"tail": 5, "baseline": False, "buckets": 3}),
                                            ("model", {}), ("model", {"memory": False}), ("dr", {}),
-                                           ("wdr", {"window": 10})])
+                                           ("wdr", {"window": 10}), ("model", {"entry_age": "1,3"}),
+                                           ("dr", {"entry_age": 2}), ("model", {"age": "2,5"})])
 def test_first_order_bootstrap_matches_the_exact_recomputation(small, name, options):
     """`bootstrap(counts)` (used for intervals) agrees with `combine(counts)` (exact refit) to first
     order: derivatives in one run's weight by finite differences, and a 20 % perturbation of all."""
@@ -250,7 +252,8 @@ def test_bootstrap_intervals_cover(world):
 @pytest.mark.parametrize("name, options, match", [
     ("model", {"prior": 0}, "prior"), ("model", {"k_clip": -1}, "k_clip"), ("model", {"memory": 1}, "memory"),
     ("model", {"age": "100,20"}, "age"), ("model", {"age": 0}, "age"), ("wdr", {"age": "a,b"}, "age"),
-    ("model", {"age": 1.5}, "age"),
+    ("model", {"age": 1.5}, "age"), ("model", {"entry_age": "3,3"}, "entry_age"),
+    ("dr", {"age": 5, "entry_age": 5}, "one age class at most"),
     ("dr", {"window": 0}, "window"), ("mis", {"buckets": 0}, "buckets"), ("mis", {"tail": 1.5}, "tail"),
     ("mis", {"baseline": "yes"}, "baseline"), ("mis", {"gamma": 0.9}, "no option 'gamma'"),
 ])
@@ -278,13 +281,46 @@ def test_landmark_age():
     assert landmark_age(g, (2, 4)).tolist() == [[2, 2, 0, 0, 1, 1, 0, 0, 1, 1, 2, 2]]
 
 
+def test_steps_since_entry():
+    checked = np.array([[False, True, True, False, False, True, True, True]])
+    assert steps_since_entry(checked).tolist() == [[0, 1, 2, 0, 0, 1, 2, 3]]
+
+
+def test_entry_age_codes_the_next_step_as_if_the_robot_stayed():
+    g = np.ones((1, 1, 6), dtype=np.int64)
+    checked = np.array([[[False, True, True, False, True, True]]])
+    c = env_coding(g, np.zeros_like(g), 5, False, checked=checked, entry_age=(1, 2))
+    # ages 0 1 2 0 1 2 -> classes 0 1 2 0 1 2; staying, the next step's classes are 1 2 2 1 2
+    assert c.age[c.x].tolist() == [[[0, 1, 2, 0, 1, 2]]] and c.age[c.x_next].tolist() == [[[1, 2, 2, 1, 2]]]
+    assert c.reset.tolist() == [0, 0, 0] and env_coding(g, g, 5, False, (3,)).reset.tolist() == [0, 1]
+
+
+FRESH = SyntheticEnv(lag=1, fresh=3, fresh_reward=(0.4, 0.0, 0.4, 0.4, 0.4, 0.4))
+
+
+def test_entry_age_learns_a_world_that_remembers_the_entry():
+    """A world that pays a module more in its first 3 steps after entry: targets that switch state more (or
+    less) often earn more (less). The plain model transfers the base's mix of fresh and settled steps and
+    misses by more than 4 SEs; with exact entry ages up to 3 it is within 4 SEs of the truth."""
+    traces = simulate_synthetic(THREE, runs=3000, robots=ROBOTS, steps=STEPS, seed=31, env=FRESH)
+    targets = [with_p(THREE, 2, 0, 0.6), with_p(THREE, 0, 0, 0.1)]
+    truths = [true_mean_score(t, robots=ROBOTS, steps=STEPS, runs=20000, seed=32, env=FRESH) for t in targets]
+    plain = estimate("model", THREE, targets, traces)
+    aged = estimate("model", THREE, targets, traces, entry_age="1,2,3", ci=True, n_boot=100, level=0.6827)
+    for p, a, (truth, se_truth) in zip(plain, aged, truths, strict=True):
+        se = np.hypot((a.interval[1] - a.interval[0]) / 2, se_truth)
+        assert abs(a.value - truth) <= 4 * se, (a.value, truth, se)
+        assert abs(p.value - truth) > 4 * se, (p.value, truth, se)
+    assert abs(truths[0][0] - traces.mean_score) > 2 and abs(truths[1][0] - traces.mean_score) > 2
+
+
 def test_age_classes_refine_the_environment_states():
     rng = np.random.default_rng(3)
     g, n = rng.integers(0, 3, (2, 4, 300)), rng.integers(0, 8, (2, 4, 300))
     plain, aged = env_coding(g, n, 5, True), env_coding(g, n, 5, True, (3, 10))
     # every aged state lies in exactly one plain state, and its back-off cells are the plain state's
     plain_of = {(a, b): None for a, b in zip(aged.x.ravel(), plain.x.ravel(), strict=True)}
-    assert len({a for a, _ in plain_of}) == len(plain_of) == aged.X > plain.X
+    assert len({a for a, _ in plain_of}) == len(plain_of) and aged.X == 3 * plain.X
     for a, b in plain_of:
         assert (aged.ground[a], aged.neighbours[a], aged.memory[a]) == \
             (plain.ground[b], plain.neighbours[b], plain.memory[b])
