@@ -36,8 +36,21 @@ and before any value of it was computed on an experiment's traces: `model-entry`
 entry_age=1,2,4,16` (the test: as above, `model-entry` less `model` on removals pooled over the three
 missions), and `wdr-entry` = `wdr entry_age=1,2,4,16`; no other edges are tried.
 
+The entry age passed its test (benchmarks/results/model_entry_age.txt: `model-entry` less `model` on
+removals +0.28 [0.04, 0.56] over 24 bases, and on behaviour changes, which importance sampling cannot see,
++0.22 [0.04, 0.48]). What a search would use it for is the neighbours D_WIS cannot see (the invisible
+share, issue 10 item 4). `--local-search` scores that on every local-search replicate (foraging 5,
+aggregation 3, shelter 4; none has had `model-entry` computed on it), by p_3(30) as p_k_replicates.py does:
+`model-entry` against `model`, and `dwis+me` (`dwis` where importance sampling sees the target,
+`model-entry`'s prediction where it does not) against `dwis` and `dwis+op` (the operators' record there,
+the held-out winner so far); `dwis+m` (plain `model` where IS is blind) shows what the entry age adds.
+Preregistered in the commit that added this paragraph, before any of it was computed: `dwis+me` is a
+better invisible-share ranker than the operators' record if `dwis+me` less `dwis+op`, pooled over the
+missions' 120 neighbourhoods, has a 95 % interval above 0.
+
     .venv/bin/python benchmarks/model_age.py --test landmark   # writes benchmarks/results/model_age.txt
     .venv/bin/python benchmarks/model_age.py --test entry      # writes benchmarks/results/model_entry_age.txt
+    .venv/bin/python benchmarks/model_age.py --local-search    # writes model_entry_age_local_search.txt
 """
 
 from __future__ import annotations
@@ -55,6 +68,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from benchmarks import dwis_variants as dv  # noqa: E402
+from benchmarks import p_k_replicates as pkr  # noqa: E402
 from benchmarks import thesis_experiments as te  # noqa: E402
 from estimators import group_bootstrap_interval, within_spearman  # noqa: E402
 from sim.errors import PfsmError  # noqa: E402
@@ -79,14 +93,68 @@ def paired_line(rows: list[dict], kind: str, a: str, b: str) -> tuple[str, list[
     return f"{a} less {b} {te.fmt(mean)} {te._interval(group_bootstrap_interval(diff))} over {len(diff)} bases", diff
 
 
+def with_blind_fill(rows: list[dict], name: str, fill: str) -> list[dict]:
+    """Each row with <name>_pred: dwis's prediction where importance sampling sees the target, `fill`'s where
+    it does not (`te.invisible_to_is`)."""
+    blind = te.invisible_to_is(rows)
+    return [{**r, f"{name}_pred": r[f"{fill}_pred"] if hidden else r["dwis_pred"]}
+            for r, hidden in zip(rows, blind, strict=True)]
+
+
+def local_search(missions: list[str], runs_root: Path, pool: ProcessPoolExecutor) -> list[str]:
+    """p_3(30) of model-entry, dwis+me and their comparisons on every local-search replicate (see the module)."""
+    entry = {"model-entry": TESTS["entry"][0]["model-entry"]}
+    names = ("model-entry", "model", "dwis+me", "dwis+m", "dwis+op", "dwis", "dawis")
+    pairs = (("model-entry", "model"), ("dwis+me", "dwis+op"), ("dwis+me", "dwis"), ("dwis+me", "dwis+m"),
+             ("dwis+m", "dwis"))
+    lines, pooled = [], []
+    for mission in missions:
+        t0, replicates = time.time(), []
+        for i, report in enumerate(pkr.replicate_dirs(mission)):
+            rows = dv.predictions(mission, report, runs_root, pool, entry, check="model")
+            rows = with_blind_fill(with_blind_fill(rows, "dwis+me", "model-entry"), "dwis+m", "model")
+            replicates.append([{**r, "base": f"{r['base']}@{mission}@{i}", "base_name": r["base"]} for r in rows])
+        rows = [r for rep in replicates for r in rep]
+        pooled.append(rows)
+        per = te.p_k_by_neighbourhood(rows, (pkr.K,), extra=("model-entry", "dwis+me", "dwis+m"))
+        lines.append(f"## {mission}: {len(replicates)} replicates, {len(per)} neighbourhoods "
+                     f"({time.time() - t0:.0f} s)")
+        lines.append("p_3 share: " + "; ".join(f"{n} {pkr.cell(*pkr.paired_difference(per, n, 'random')).strip()}"
+                                               for n in names))
+        lines += [f"- {a} less {b}: {pkr.gap_cell(per, a, b)}" for a, b in pairs]
+        lines.append("")
+        print("\n".join(lines[-8:]), flush=True)
+    # the operators' record is cross-fitted within a mission (its gains are relative, per operator)
+    per = [d for rows in pooled for d in te.p_k_by_neighbourhood(rows, (pkr.K,),
+                                                                 extra=("model-entry", "dwis+me", "dwis+m"))]
+    lines.append(f"## Pooled over {', '.join(missions)}: {len(per)} neighbourhoods")
+    lines.append("p_3 share: " + "; ".join(f"{n} {pkr.cell(*pkr.paired_difference(per, n, 'random')).strip()}"
+                                           for n in names))
+    lines += [f"- {a} less {b}: {pkr.gap_cell(per, a, b)}" for a, b in pairs]
+    return lines
+
+
 def main(argv: list[str] | None = None) -> Path:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--missions", nargs="+", choices=te.MISSIONS, default=list(te.MISSIONS))
     ap.add_argument("--runs-root", type=Path, default=ROOT / "benchmarks/runs")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--test", choices=list(TESTS), default="entry")
+    ap.add_argument("--local-search", action="store_true",
+                    help="the entry age as the invisible share's ranker, on the local-search replicates")
     ap.add_argument("--out", type=Path, help="default benchmarks/results/<the test's file>")
     args = ap.parse_args(argv)
+    if args.local_search:
+        out = args.out or ROOT / "benchmarks/results/model_entry_age_local_search.txt"
+        started = time.time()
+        with ProcessPoolExecutor(args.workers) as pool:
+            lines = local_search(args.missions, args.runs_root, pool)
+        header = [f"model entry_age={ENTRY_AGE} as the invisible share's ranker (issue 10; {datetime.date.today()}; "
+                  "benchmarks/model_age.py --local-search): p_3(30) as a share of the way from the random ranking "
+                  "to the perfect one, in %, 95% percentile-bootstrap interval over neighbourhoods; differences "
+                  "paired over the same neighbourhoods.", ""]
+        out.write_text("\n".join([*header, *lines, "", f"Wall time {time.time() - started:.0f} s."]) + "\n")
+        return out
     candidates, filename = TESTS[args.test]
     against = {n: e for n, (e, _) in candidates.items()}
     model_candidate = next(n for n, e in against.items() if e == "model")
