@@ -295,23 +295,26 @@ def test_entry_age_codes_the_next_step_as_if_the_robot_stayed():
     assert c.reset.tolist() == [0, 0, 0] and env_coding(g, g, 5, False, (3,)).reset.tolist() == [0, 1]
 
 
-FRESH = SyntheticEnv(lag=1, fresh=3, fresh_reward=(0.4, 0.0, 0.4, 0.4, 0.4, 0.4))
+FRESH = SyntheticEnv(lag=1, max_neighbours=3, fresh=3, fresh_reward=(0.4, 0.0, 0.4, 0.4, 0.4, 0.4))
 
 
 def test_entry_age_learns_a_world_that_remembers_the_entry():
     """A world that pays a module more in its first 3 steps after entry: targets that switch state more (or
     less) often earn more (less). The plain model transfers the base's mix of fresh and settled steps and
-    misses by more than 4 SEs; with exact entry ages up to 3 it is within 4 SEs of the truth."""
+    misses by more than 4 SEs; with exact entry ages up to 3 it is within 4 SEs of the truth. (Few x and no
+    warm-up classes: the per-run counts of 3,000 runs stay small.)"""
     traces = simulate_synthetic(THREE, runs=3000, robots=ROBOTS, steps=STEPS, seed=31, env=FRESH)
     targets = [with_p(THREE, 2, 0, 0.6), with_p(THREE, 0, 0, 0.1)]
     truths = [true_mean_score(t, robots=ROBOTS, steps=STEPS, runs=20000, seed=32, env=FRESH) for t in targets]
-    plain = estimate("model", THREE, targets, traces)
-    aged = estimate("model", THREE, targets, traces, entry_age="1,2,3", ci=True, n_boot=100, level=0.6827)
+    small_x = {"warmup": 0, "memory": False}
+    plain = estimate("model", THREE, targets, traces, **small_x)
+    aged = estimate("model", THREE, targets, traces, entry_age="1,2,3", ci=True, n_boot=100, level=0.6827,
+                    **small_x)
     for p, a, (truth, se_truth) in zip(plain, aged, truths, strict=True):
         se = np.hypot((a.interval[1] - a.interval[0]) / 2, se_truth)
         assert abs(a.value - truth) <= 4 * se, (a.value, truth, se)
         assert abs(p.value - truth) > 4 * se, (p.value, truth, se)
-    assert abs(truths[0][0] - traces.mean_score) > 2 and abs(truths[1][0] - traces.mean_score) > 2
+    assert truths[0][0] > traces.mean_score + 0.5 and truths[1][0] < traces.mean_score - 0.5
 
 
 def test_age_classes_refine_the_environment_states():
