@@ -64,8 +64,8 @@ class EnvCoding:
     `x` (runs, robots, steps) indexes the X (ground, neighbours, memory, age class) tuples (the triples seen
     in the traces, each with every age class); `x_next` (runs, robots, steps - 1) is what step t's
     transition is learned towards (see `env_coding`); `cell_b` / `cell_c` map x to its back-off cells
-    (which drop the age class), `parent_b` maps a B cell to its C cell, `single_b` marks x whose B cell
-    holds x alone (n < k_clip and no age classes: no separate level there), and `reset[x]` is the x a
+    (which drop the age class), `parent_b` maps a B cell to its C cell, `single_b` marks the seen x
+    that are the only seen x of their B cell (no separate level there), and `reset[x]` is the x a
     robot has on entering a state (x itself, or its entry-age-0 twin).
     """
 
@@ -157,8 +157,10 @@ def env_coding(ground: npt.NDArray[np.integer], neighbours: npt.NDArray[np.integ
     c_raw = xg * 2 + xm
     c_values, cell_c = np.unique(c_raw, return_inverse=True)
     parent_b = np.searchsorted(c_values, b_values // 2 // (k_clip + 1) * 2 + b_values % 2)
-    single_b = np.bincount(cell_b, minlength=b_values.size)[cell_b] == 1
     X = values.size
+    seen = np.bincount((inverse * A + ages).ravel(), minlength=X) > 0
+    # a B cell with one seen x has no separate level (its data would count twice); unseen x have no data
+    single_b = seen & (np.bincount(cell_b[seen], minlength=b_values.size)[cell_b] == 1)
     reset = np.arange(X) // A * A if resets else np.arange(X)
     return EnvCoding((inverse * A + ages).astype(np.int32), (inverse[..., 1:] * A + ages_next).astype(np.int32),
                      xg, xn, xm, xa, cell_b.astype(np.int64), cell_c.astype(np.int64), parent_b.astype(np.int64),

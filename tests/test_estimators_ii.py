@@ -330,6 +330,16 @@ def test_age_classes_refine_the_environment_states():
     assert set(aged.age.tolist()) <= {0, 1, 2} and not plain.age.any()
 
 
+def test_an_age_class_that_never_changes_changes_nothing(small):
+    """All floors gray: every step is in the oldest landmark-age class, so the aged x are the plain x relabelled
+    (plus unseen twins without data) and the model must predict as without the age."""
+    gray = dataclasses.replace(small, ground=np.ones_like(small.ground))
+    targets = [DRASTIC, REMOVAL, BEHAVIOUR]
+    plain = estimate("model", THREE, targets, gray)
+    aged = estimate("model", THREE, targets, gray, age="5,50")
+    assert [a.value for a in aged] == pytest.approx([p.value for p in plain], rel=1e-9)
+
+
 def test_age_option_runs_and_changes_the_model(small):
     plain = estimate("model", THREE, [DRASTIC, REMOVAL], small)
     aged = estimate("model", THREE, [DRASTIC, REMOVAL], small, age="5,20")
