@@ -128,24 +128,38 @@ def variant_predictions(mission: str, report: Path, runs_root: Path, pool: Proce
     return predictions(mission, report, runs_root, pool, {n: ("dwis", o) for n, o in VARIANTS.items()})
 
 
+def within_spearmans(rows: list[dict], kind: str, names: Sequence[str]) -> dict[str, dict]:
+    """Per name: base -> within-base Spearman of its <name>_pred against the measured means, on `kind`'s rows."""
+    sel = [r for r in rows if r["kind"] == kind]
+    groups = [r["base"] for r in sel]
+    return {n: within_spearman(te._col(sel, "measured_mean"), te._col(sel, f"{n}_pred"), groups) for n in names}
+
+
+def paired_differences(a: dict, b: dict) -> list[float]:
+    """a less b over the bases where both are defined (two `within_spearmans` values)."""
+    return [a[g] - b[g] for g in a if g in b]
+
+
+def difference_cell(diff: list[float]) -> str:
+    """A paired difference's mean, its 95% bootstrap interval over bases, and their count."""
+    return (f"{te.fmt(np.mean(diff) if diff else math.nan)} {te._interval(group_bootstrap_interval(diff))} "
+            f"over {len(diff)} bases")
+
+
 def spearman_lines(rows: list[dict], names: tuple[str, ...], candidates: Sequence[str] = tuple(VARIANTS),
                    against: str = "dwis") -> list[str]:
     """Per kind: each ranking's mean within-base Spearman with its bootstrap interval over bases, and each
     candidate's difference from `against` paired over the same bases."""
     lines = []
     for kind in te.kinds_of(rows):
-        sel = [r for r in rows if r["kind"] == kind]
-        groups = [r["base"] for r in sel]
-        values = {n: within_spearman(te._col(sel, "measured_mean"), te._col(sel, f"{n}_pred"), groups) for n in names}
+        values = within_spearmans(rows, kind, names)
         cells = []
         for n in names:
             v = list(values[n].values())
             cells.append(f"{n} {te.fmt(np.mean(v) if v else math.nan)} "
                          f"{te._interval(group_bootstrap_interval(v))} ({len(v)})")
-        for v in candidates:
-            both = [values[v][g] - values[against][g] for g in values[v] if g in values[against]]
-            cells.append(f"{v} less {against} {te.fmt(np.mean(both) if both else math.nan)} "
-                         f"{te._interval(group_bootstrap_interval(both))} over {len(both)} bases")
+        cells += [f"{v} less {against} {difference_cell(paired_differences(values[v], values[against]))}"
+                  for v in candidates]
         lines.append(f"{kind:<12} " + "; ".join(cells))
     return lines
 

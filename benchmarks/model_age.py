@@ -62,15 +62,12 @@ import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
-import numpy as np
-
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from benchmarks import dwis_variants as dv  # noqa: E402
 from benchmarks import p_k_replicates as pkr  # noqa: E402
 from benchmarks import thesis_experiments as te  # noqa: E402
-from estimators import group_bootstrap_interval, within_spearman  # noqa: E402
 from sim.errors import PfsmError  # noqa: E402
 
 AGE, ENTRY_AGE = "20,100,400", "1,2,4,16"  # each fixed before any value was computed (the module's docstring)
@@ -80,17 +77,6 @@ TESTS = {  # test -> candidates (name -> the estimator and its options), their o
               "model_entry_age.txt"),
 }
 COMPARED = ("model", "wdr", "dr", "rdwis", "ire", "dwis", "dawis")  # committed columns, for comparison
-
-
-def paired_line(rows: list[dict], kind: str, a: str, b: str) -> tuple[str, list[float]]:
-    """`a` less `b` in within-base Spearman on `kind`, paired over the bases where both are defined."""
-    sel = [r for r in rows if r["kind"] == kind]
-    groups = [r["base"] for r in sel]
-    va = within_spearman(te._col(sel, "measured_mean"), te._col(sel, f"{a}_pred"), groups)
-    vb = within_spearman(te._col(sel, "measured_mean"), te._col(sel, f"{b}_pred"), groups)
-    diff = [va[g] - vb[g] for g in va if g in vb]
-    mean = float(np.mean(diff)) if diff else float("nan")
-    return f"{a} less {b} {te.fmt(mean)} {te._interval(group_bootstrap_interval(diff))} over {len(diff)} bases", diff
 
 
 def with_blind_fill(rows: list[dict], name: str, fill: str) -> list[dict]:
@@ -107,16 +93,18 @@ def local_search(missions: list[str], runs_root: Path, pool: ProcessPoolExecutor
     names = ("model-entry", "model", "dwis+me", "dwis+m", "dwis+op", "dwis", "dawis")
     pairs = (("model-entry", "model"), ("dwis+me", "dwis+op"), ("dwis+me", "dwis"), ("dwis+me", "dwis+m"),
              ("dwis+m", "dwis"))
-    lines, pooled = [], []
+    lines: list[str] = []
+    pooled: list[dict[str, list[float]]] = []  # every mission's neighbourhoods
     for mission in missions:
         t0, replicates = time.time(), []
         for i, report in enumerate(pkr.replicate_dirs(mission)):
             rows = dv.predictions(mission, report, runs_root, pool, entry, check="model")
             rows = with_blind_fill(with_blind_fill(rows, "dwis+me", "model-entry"), "dwis+m", "model")
             replicates.append([{**r, "base": f"{r['base']}@{mission}@{i}", "base_name": r["base"]} for r in rows])
-        rows = [r for rep in replicates for r in rep]
-        pooled.append(rows)
-        per = te.p_k_by_neighbourhood(rows, (pkr.K,), extra=("model-entry", "dwis+me", "dwis+m"))
+        # the operators' record is cross-fitted within a mission (its gains are relative, per operator)
+        per = te.p_k_by_neighbourhood([r for rep in replicates for r in rep], (pkr.K,),
+                                      extra=("model-entry", "dwis+me", "dwis+m"))
+        pooled += per
         lines.append(f"## {mission}: {len(replicates)} replicates, {len(per)} neighbourhoods "
                      f"({time.time() - t0:.0f} s)")
         lines.append("p_3 share: " + "; ".join(f"{n} {pkr.cell(*pkr.paired_difference(per, n, 'random')).strip()}"
@@ -124,9 +112,7 @@ def local_search(missions: list[str], runs_root: Path, pool: ProcessPoolExecutor
         lines += [f"- {a} less {b}: {pkr.gap_cell(per, a, b)}" for a, b in pairs]
         lines.append("")
         print("\n".join(lines[-8:]), flush=True)
-    # the operators' record is cross-fitted within a mission (its gains are relative, per operator)
-    per = [d for rows in pooled for d in te.p_k_by_neighbourhood(rows, (pkr.K,),
-                                                                 extra=("model-entry", "dwis+me", "dwis+m"))]
+    per = pooled
     lines.append(f"## Pooled over {', '.join(missions)}: {len(per)} neighbourhoods")
     lines.append("p_3 share: " + "; ".join(f"{n} {pkr.cell(*pkr.paired_difference(per, n, 'random')).strip()}"
                                            for n in names))
@@ -175,10 +161,10 @@ def main(argv: list[str] | None = None) -> Path:
             lines.append(f"## {mission}: {len({r['base'] for r in rows})} bases ({time.time() - t0:.0f} s)")
             lines += dv.spearman_lines(rows, names, candidates=(), against="model")
             for kind in te.kinds_of(rows):
-                cells = []
+                values, cells = dv.within_spearmans(rows, kind, names), []
                 for cand, base in (*against.items(), (model_candidate, "rdwis"), (model_candidate, "ire")):
-                    text, diff = paired_line(rows, kind, cand, base)
-                    cells.append(text)
+                    diff = dv.paired_differences(values[cand], values[base])
+                    cells.append(f"{cand} less {base} {dv.difference_cell(diff)}")
                     pooled.setdefault(f"{kind}: {cand} less {base}", []).extend(diff)
                 lines.append(f"- {kind}: " + "; ".join(cells))
             for kind in te.kinds_of(rows):
@@ -188,9 +174,7 @@ def main(argv: list[str] | None = None) -> Path:
             lines.append("")
             print("\n".join(lines[-12:]), flush=True)
     lines.append(f"## Pooled over {', '.join(args.missions)}")
-    for label, diff in pooled.items():
-        lines.append(f"- {label}: {te.fmt(float(np.mean(diff)) if diff else float('nan'))} "
-                     f"{te._interval(group_bootstrap_interval(diff))} over {len(diff)} bases")
+    lines += [f"- {label}: {dv.difference_cell(diff)}" for label, diff in pooled.items()]
     lines += ["", f"Wall time {time.time() - started:.0f} s (re-simulated base runs included)."]
     out.write_text("\n".join(lines) + "\n")
     print("\n".join(lines), flush=True)

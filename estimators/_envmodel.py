@@ -158,11 +158,12 @@ def env_coding(ground: npt.NDArray[np.integer], neighbours: npt.NDArray[np.integ
     c_values, cell_c = np.unique(c_raw, return_inverse=True)
     parent_b = np.searchsorted(c_values, b_values // 2 // (k_clip + 1) * 2 + b_values % 2)
     X = values.size
-    seen = np.bincount((inverse * A + ages).ravel(), minlength=X) > 0
+    x = inverse * A + ages
+    seen = np.bincount(x.ravel(), minlength=X) > 0
     # a B cell with one seen x has no separate level (its data would count twice); unseen x have no data
     single_b = seen & (np.bincount(cell_b[seen], minlength=b_values.size)[cell_b] == 1)
     reset = np.arange(X) // A * A if resets else np.arange(X)
-    return EnvCoding((inverse * A + ages).astype(np.int32), (inverse[..., 1:] * A + ages_next).astype(np.int32),
+    return EnvCoding(x.astype(np.int32), (inverse[..., 1:] * A + ages_next).astype(np.int32),
                      xg, xn, xm, xa, cell_b.astype(np.int64), cell_c.astype(np.int64), parent_b.astype(np.int64),
                      single_b, reset.astype(np.int64))
 
@@ -479,6 +480,7 @@ def adjoint(env: FloatArray, rate: FloatArray, ch: Chains, T: int, start: FloatA
     chunk = max(1, int(LAMBDA_BYTES // (8 * max(T, 1) * S * 2 * X)))
     same = np.eye(S, dtype=bool)
     diag = np.arange(S)
+    to_twin = None if ch.reset is None else np.eye(X)[:, ch.reset].T  # [x, reset[x]] = 1
     for lo in range(0, K, chunk):
         part = slice(lo, min(K, lo + chunk))
         sub = ch.part(part)
@@ -506,10 +508,8 @@ def adjoint(env: FloatArray, rate: FloatArray, ch: Chains, T: int, start: FloatA
             stay = z[:, diag, diag, :]
             nxt[:, :, 0, :] = stay
             nxt[:, :, 1, :] = z.sum(axis=1) - stay
-            if sub.reset is not None:  # the robots entering a state move to their x's entry twin
-                entered = np.zeros_like(stay)
-                np.add.at(entered, (slice(None), slice(None), sub.reset), nxt[:, :, 1, :])
-                nxt[:, :, 1, :] = entered
+            if to_twin is not None:  # the robots entering a state move to their x's entry twin
+                nxt[:, :, 1, :] = nxt[:, :, 1, :] @ to_twin
             d = nxt if m_next is None else nxt + m_next
         rows = np.arange(lo, lo + kc)
         for tau in range(n_tau):
