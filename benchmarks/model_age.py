@@ -15,12 +15,13 @@ back-off cells drop it, so a thin aged cell falls back to the plain model's answ
 Preregistered in the commit that added this file, before any value of it was computed on an experiment's
 traces: `model-age` = `model age=20,100,400` and `wdr-age` = `wdr age=20,100,400`; no other edges are
 tried. The test: within-base Spearman on every prediction experiment's removals (foraging, aggregation,
-shelter: 8 bases each), paired over the bases against `model` and `wdr` as committed in results.csv. The
+shelter: 8 bases each), paired over the bases against the plain `model` and `wdr` (entry_age="",
+recomputed: the entry age is their default since it passed, and the reports' columns hold it). The
 age *helps the model family on removals* if `model-age` less `model`, pooled over the three missions'
 bases, has a 95 % bootstrap interval above 0; it *makes the model family useful there* only if it is
 also not below `rdwis` (the best IS ranking of removals) paired the same way. The other kinds are shown to
 see what the age costs elsewhere. The base traces come from each report's RunStore, re-simulated on the
-report's seeds where missing; `model` recomputed from them must equal the committed model_pred.
+report's seeds where missing; `dwis` recomputed from them must equal the committed dwis_pred.
 
 The landmark age failed its test (benchmarks/results/model_age.txt: -0.07 [-0.18, 0.01] against `model`
 on removals over 24 bases; it barely moves any prediction). Reading the failures again: AutoMoDe's
@@ -76,7 +77,10 @@ TESTS = {  # test -> candidates (name -> the estimator and its options), their o
     "entry": ({"model-entry": ("model", {"entry_age": ENTRY_AGE}), "wdr-entry": ("wdr", {"entry_age": ENTRY_AGE})},
               "model_entry_age.txt"),
 }
-COMPARED = ("model", "wdr", "dr", "rdwis", "ire", "dwis", "dawis")  # committed columns, for comparison
+COMPARED = ("model", "wdr", "dr", "rdwis", "ire", "dwis", "dawis")  # for comparison
+# The model family as it was when these tests ran: the entry age became its default after them (2026-12-24), and
+# the reports' model, dr and wdr columns hold it since, so the plain ones are recomputed (entry_age="").
+PLAIN = {n: (n, {"entry_age": ""}) for n in ("model", "wdr", "dr")}
 
 
 def with_blind_fill(rows: list[dict], name: str, fill: str) -> list[dict]:
@@ -89,7 +93,7 @@ def with_blind_fill(rows: list[dict], name: str, fill: str) -> list[dict]:
 
 def local_search(missions: list[str], runs_root: Path, pool: ProcessPoolExecutor) -> list[str]:
     """p_3(30) of model-entry, dwis+me and their comparisons on every local-search replicate (see the module)."""
-    entry = {"model-entry": TESTS["entry"][0]["model-entry"]}
+    entry = {"model-entry": TESTS["entry"][0]["model-entry"], "model": PLAIN["model"]}
     names = ("model-entry", "model", "dwis+me", "dwis+m", "dwis+op", "dwis", "dawis")
     pairs = (("model-entry", "model"), ("dwis+me", "dwis+op"), ("dwis+me", "dwis"), ("dwis+me", "dwis+m"),
              ("dwis+m", "dwis"))
@@ -98,7 +102,7 @@ def local_search(missions: list[str], runs_root: Path, pool: ProcessPoolExecutor
     for mission in missions:
         t0, replicates = time.time(), []
         for i, report in enumerate(pkr.replicate_dirs(mission)):
-            rows = dv.predictions(mission, report, runs_root, pool, entry, check="model")
+            rows = dv.predictions(mission, report, runs_root, pool, entry, check="dwis")
             rows = with_blind_fill(with_blind_fill(rows, "dwis+me", "model-entry"), "dwis+m", "model")
             replicates.append([{**r, "base": f"{r['base']}@{mission}@{i}", "base_name": r["base"]} for r in rows])
         # the operators' record is cross-fitted within a mission (its gains are relative, per operator)
@@ -157,7 +161,7 @@ def main(argv: list[str] | None = None) -> Path:
         for mission in args.missions:
             report = ROOT / "docs/results" / f"prediction-{mission}"
             t0 = time.time()
-            rows = dv.predictions(mission, report, args.runs_root, pool, candidates, check="model")
+            rows = dv.predictions(mission, report, args.runs_root, pool, {**candidates, **PLAIN}, check="dwis")
             lines.append(f"## {mission}: {len({r['base'] for r in rows})} bases ({time.time() - t0:.0f} s)")
             lines += dv.spearman_lines(rows, names, candidates=(), against="model")
             for kind in te.kinds_of(rows):

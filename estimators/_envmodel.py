@@ -40,6 +40,7 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
+from scipy import sparse
 
 from sim.fsm import FSM, State
 
@@ -65,8 +66,10 @@ class EnvCoding:
     in the traces, each with every age class); `x_next` (runs, robots, steps - 1) is what step t's
     transition is learned towards (see `env_coding`); `cell_b` / `cell_c` map x to its back-off cells
     (which drop the age class), `parent_b` maps a B cell to its C cell, `single_b` marks the seen x
-    that are the only seen x of their B cell (no separate level there), and `reset[x]` is the x a
-    robot has on entering a state (x itself, or its entry-age-0 twin).
+    that are the only seen x of their B cell (no separate level there), `triple[x]` is x's (ground,
+    neighbours, memory) triple and `single_triple` marks the seen x that are the only seen x of their triple
+    (always, without an age class), and `reset[x]` is the x a robot has on entering a state (x itself, or
+    its entry-age-0 twin).
     """
 
     x: npt.NDArray[np.int32]
@@ -79,6 +82,8 @@ class EnvCoding:
     cell_c: IntArray
     parent_b: IntArray
     single_b: npt.NDArray[np.bool_]
+    triple: IntArray
+    single_triple: npt.NDArray[np.bool_]
     reset: IntArray
 
     @property
@@ -162,17 +167,20 @@ def env_coding(ground: npt.NDArray[np.integer], neighbours: npt.NDArray[np.integ
     seen = np.bincount(x.ravel(), minlength=X) > 0
     # a B cell with one seen x has no separate level (its data would count twice); unseen x have no data
     single_b = seen & (np.bincount(cell_b[seen], minlength=b_values.size)[cell_b] == 1)
-    reset = np.arange(X) // A * A if resets else np.arange(X)
+    triple = np.arange(X, dtype=np.int64) // A
+    single_triple = seen & (np.bincount(triple[seen], minlength=X // A)[triple] == 1)
+    reset = triple * A if resets else np.arange(X)
     return EnvCoding(x.astype(np.int32), (inverse[..., 1:] * A + ages_next).astype(np.int32),
                      xg, xn, xm, xa, cell_b.astype(np.int64), cell_c.astype(np.int64), parent_b.astype(np.int64),
-                     single_b, reset.astype(np.int64))
+                     single_b, triple, single_triple, reset.astype(np.int64))
 
 
 @dataclass(frozen=True)
 class EnvData:
     """Per-run sufficient statistics of the behaviour's traces for the environment model.
 
-    `counts[e, tau, m, x, x']`: transitions x_t -> x_{t+1} of run e while a state running behaviour
+    `counts[e, ((tau * M + m) * X + x) * X + x']` (sparse, runs x cells: most (x, x') pairs never occur, and
+    the entry age multiplies X): transitions x_t -> x_{t+1} of run e while a state running behaviour
     module `keys[m]` was current at t, for the time class tau = min(t, warmup) (tau < warmup: the
     warm-up step t itself; tau = warmup: every later step); `reward[e, tau, m, x]`: the per-robot
     rewards r_{t+1} of those steps and `rate_counts[e, tau, m, x]` their number (only the steps
@@ -182,7 +190,7 @@ class EnvData:
 
     coding: EnvCoding
     keys: list[ModuleKey]
-    counts: FloatArray
+    counts: sparse.csr_matrix
     reward: FloatArray
     rate_counts: FloatArray
     init: FloatArray
@@ -191,7 +199,7 @@ class EnvData:
 
     @property
     def warmup(self) -> int:
-        return int(self.counts.shape[1]) - 1
+        return int(self.rate_counts.shape[1]) - 1
 
 
 def time_class(t: int, warmup: int) -> int:
@@ -213,7 +221,7 @@ def env_data(traces: Any, behaviour: FSM, step_reward: FloatArray, k_clip: int, 
     M, X, W = len(keys), coding.X, int(warmup)
     x = coding.x.astype(np.int64)
     r = np.broadcast_to(step_reward, (E, N, T))
-    counts = np.zeros((E, W + 1, M, X, X))
+    counts = sparse.csr_matrix((E, (W + 1) * M * X * X))
     reward = np.zeros((E, W + 1, M, X))
     rate_counts = np.zeros((E, W + 1, M, X))
     if T > 1:
@@ -221,8 +229,9 @@ def env_data(traces: Any, behaviour: FSM, step_reward: FloatArray, k_clip: int, 
         run = np.broadcast_to(np.arange(E).reshape(E, 1, 1), m.shape)
         tau = np.minimum(np.arange(T - 1), W)
         cell = ((run * (W + 1) + tau) * M + m) * X + x[..., :-1]
-        counts = np.bincount((cell * X + coding.x_next).ravel(), minlength=E * (W + 1) * M * X * X
-                             ).astype(np.float64).reshape(E, W + 1, M, X, X)
+        within = ((tau * M + m) * X + x[..., :-1]) * X + coding.x_next  # the cell within run e's row
+        counts = sparse.csr_matrix((np.ones(within.size), (run.ravel(), within.ravel())),
+                                   shape=(E, (W + 1) * M * X * X))  # duplicates are summed
         late = np.broadcast_to(np.arange(T - 1) >= rate_from, cell.shape)
         reward = np.bincount(cell[late], weights=r[..., 1:][np.broadcast_to(late, r[..., 1:].shape)],
                              minlength=E * (W + 1) * M * X).reshape(E, W + 1, M, X)
@@ -257,8 +266,8 @@ class ModuleTable:
 
 def module_table(data: EnvData, needed: Sequence[TableKey]) -> ModuleTable:
     """Entries for the behaviour's modules plus the (module, replaced module) pairs in `needed`."""
-    has_data = data.counts.sum(axis=(0, 1, 3, 4)) > 0
-    M = len(data.keys)
+    M, X = len(data.keys), data.coding.X
+    has_data = np.asarray(data.counts.sum(axis=0)).reshape(-1, M, X, X).sum(axis=(0, 2, 3)) > 0
     keys: list[TableKey] = [(k, -1) for k in data.keys]
     for key, replaces in needed:
         if key in data.keys and has_data[data.keys.index(key)]:
@@ -301,7 +310,7 @@ def fit(data: EnvData, table: ModuleTable, weights: FloatArray, prior: float) ->
     B, E = w.shape
     cd = data.coding
     X, M, W = cd.X, len(data.keys), data.warmup
-    C_all = (w @ data.counts.reshape(E, -1)).reshape(B, W + 1, M, X, X)
+    C_all = np.asarray(data.counts.T @ w.T).T.reshape(B, W + 1, M, X, X)
     R_all = (w @ data.reward.reshape(E, -1)).reshape(B, W + 1, M, X)
     Q_all = (w @ data.rate_counts.reshape(E, -1)).reshape(B, W + 1, M, X)  # records behind the rates
     C_beh, R_beh, Q_beh = C_all[:, W], R_all[:, W], Q_all[:, W]  # after the warm-up: the hierarchy's data
@@ -353,8 +362,17 @@ def fit(data: EnvData, table: ModuleTable, weights: FloatArray, prior: float) ->
         P_t = (C_t + a * P_tc[:, :, cd.cell_c, :]) / (N_t + a)[..., None]
         r_t = (R_t + a * r_tc[:, :, cd.cell_c]) / (Rn_t + a)
         N_w = C_w.sum(axis=-1)
-        env[:, :W] = (C_w + a * P_t[:, :, None]) / (N_w + a)[..., None]
-        rate[:, :W] = (R_w + a * r_t[:, :, None]) / (Rn_w + a)
+        prior_w, prior_rw = P_t[:, :, None], r_t[:, :, None]
+        if not cd.single_triple.all():  # an age class: (t, q, x) -> (t, q, x's triple) first, so that a thin
+            # aged cell falls back to its module's own warm-up answer, not to that of all modules pooled
+            At = np.zeros((X, int(cd.triple.max(initial=0)) + 1))
+            At[np.arange(X), cd.triple] = 1.0
+            C_wt = np.einsum("btqxy,xc->btqcy", C_w, At)[:, :, :, cd.triple]
+            R_wt, N_wt, Rn_wt = ((v @ At)[..., cd.triple] for v in (R_w, N_w, Rn_w))
+            prior_w = np.where(cd.single_triple[:, None], prior_w, (C_wt + a * prior_w) / (N_wt + a)[..., None])
+            prior_rw = np.where(cd.single_triple, prior_rw, (R_wt + a * prior_rw) / (Rn_wt + a))
+        env[:, :W] = (C_w + a * prior_w) / (N_w + a)[..., None]
+        rate[:, :W] = (R_w + a * prior_rw) / (Rn_w + a)
     init = w @ data.init
     p0 = init / init.sum(axis=1, keepdims=True)
     r0 = (w @ data.r0) / (w.sum(axis=1) * data.robots)

@@ -57,7 +57,10 @@ from estimators._envmodel import (
 )
 
 MODEL_OPTIONS: dict[str, Any] = {"reward": "auto", "prior": 5.0, "k_clip": 5, "memory": True, "warmup": 6,
-                                 "objective": "auto", "age": "", "entry_age": ""}
+                                 "objective": "auto", "age": "", "entry_age": "auto"}
+# The entry age classes "auto" stands for unless `age` is set: chosen and preregistered in benchmarks/model_age.py
+# (--test entry), where they lifted the within-base Spearman on removals by +0.28 [0.04, 0.56] over 24 bases.
+DEFAULT_ENTRY_AGE = (1, 2, 4, 16)
 OBJECTIVES = ("auto", "sum", "final")
 FINAL_WINDOW = 10  # a final level's rates come from the last 1/10 of the transitions
 DELTA_BYTES = 128e6  # memory for one chunk of targets' per-step DR corrections (float32)
@@ -86,11 +89,21 @@ def age_edges(value: Any, option: str = "age") -> tuple[int, ...]:
     return edges
 
 
+def age_classes_of(opts: Mapping[str, Any]) -> tuple[tuple[int, ...], tuple[int, ...]]:
+    """The (landmark age, entry age) edges the options ask for. entry_age="auto" (the default) is
+    DEFAULT_ENTRY_AGE, or none when `age` is set; entry_age="" turns the entry age off."""
+    age, entry = opts["age"], opts["entry_age"]
+    if isinstance(entry, str) and entry.strip() == "auto":
+        return age_edges(age), (() if age_edges(age) else DEFAULT_ENTRY_AGE)
+    if age_edges(age) and age_edges(entry, "entry_age"):
+        raise EstimatorError(f"age={age!r} and entry_age={entry!r}: one age class at most")
+    return age_edges(age), age_edges(entry, "entry_age")
+
+
 def check_model_options(opts: Mapping[str, Any]) -> None:
     """The model's own options: prior > 0, k_clip and warmup integers >= 0, memory a bool, age edges (a
     landmark age or an entry age, not both)."""
-    if age_edges(opts["age"]) and age_edges(opts["entry_age"], "entry_age"):
-        raise EstimatorError(f"age={opts['age']!r} and entry_age={opts['entry_age']!r}: one age class at most")
+    age_classes_of(opts)
     prior, k_clip, memory = opts["prior"], opts["k_clip"], opts["memory"]
     warmup = opts["warmup"]
     if isinstance(warmup, bool) or not isinstance(warmup, int | np.integer) or warmup < 0:
@@ -144,7 +157,7 @@ def model_setup(nb: Neighbourhood, opts: Mapping[str, Any]) -> ModelSetup:
     """Per-behaviour statistics (cached in the neighbourhood) and the targets' chains."""
     check_model_options(opts)
     reward, k_clip, memory = nb.resolve_reward(opts["reward"]), int(opts["k_clip"]), bool(opts["memory"])
-    warmup, age, entry_age = int(opts["warmup"]), age_edges(opts["age"]), age_edges(opts["entry_age"], "entry_age")
+    warmup, (age, entry_age) = int(opts["warmup"]), age_classes_of(opts)
     final = final_objective(nb, opts)
     late = max(0, nb.T - 1 - max(1, (nb.T - 1) // FINAL_WINDOW)) if final else 0
     data = nb.cached(("env_data", reward, k_clip, memory, warmup, final, age, entry_age),

@@ -307,7 +307,7 @@ def test_entry_age_learns_a_world_that_remembers_the_entry():
     targets = [with_p(THREE, 2, 0, 0.6), with_p(THREE, 0, 0, 0.1)]
     truths = [true_mean_score(t, robots=ROBOTS, steps=STEPS, runs=20000, seed=32, env=FRESH) for t in targets]
     small_x = {"warmup": 0, "memory": False}
-    plain = estimate("model", THREE, targets, traces, **small_x)
+    plain = estimate("model", THREE, targets, traces, entry_age="", **small_x)
     aged = estimate("model", THREE, targets, traces, entry_age="1,2,3", ci=True, n_boot=100, level=0.6827,
                     **small_x)
     for p, a, (truth, se_truth) in zip(plain, aged, truths, strict=True):
@@ -335,9 +335,20 @@ def test_an_age_class_that_never_changes_changes_nothing(small):
     (plus unseen twins without data) and the model must predict as without the age."""
     gray = dataclasses.replace(small, ground=np.ones_like(small.ground))
     targets = [DRASTIC, REMOVAL, BEHAVIOUR]
-    plain = estimate("model", THREE, targets, gray)
+    plain = estimate("model", THREE, targets, gray, entry_age="")
     aged = estimate("model", THREE, targets, gray, age="5,50")
     assert [a.value for a in aged] == pytest.approx([p.value for p in plain], rel=1e-9)
+
+
+def test_the_entry_age_is_the_default_unless_a_landmark_age_is_asked_for(small):
+    """entry_age="auto" (the default) is DEFAULT_ENTRY_AGE; with `age` set it is off; "" turns it off."""
+    targets = [DRASTIC, REMOVAL, BEHAVIOUR]
+    values = {k: [p.value for p in estimate("model", THREE, targets, small, **o)] for k, o in {
+        "default": {}, "explicit": {"entry_age": ",".join(map(str, model_based.DEFAULT_ENTRY_AGE))},
+        "plain": {"entry_age": ""}, "landmark": {"age": "5,20"},
+        "landmark only": {"age": "5,20", "entry_age": ""}}.items()}
+    assert values["default"] == values["explicit"] and values["default"] != values["plain"]
+    assert values["landmark"] == values["landmark only"] != values["plain"]
 
 
 def test_age_option_runs_and_changes_the_model(small):
