@@ -49,6 +49,7 @@ IntArray = npt.NDArray[np.int64]
 ModuleKey = tuple[int, int]
 
 OWN, SAME_CODE, REPLACED, POOLED = 0, 1, 2, 3  # where a module's model comes from (ModuleTable.kind)
+
 TableKey = tuple[ModuleKey, int]  # a module and the behaviour module it replaces (-1: none / not needed)
 LAMBDA_BYTES = 64e6  # memory for the stored value functions of one chunk of targets (forward_gradients)
 
@@ -304,6 +305,11 @@ class EnvModel:
     r0: FloatArray
 
 
+def _einsum(*args: Any) -> FloatArray:
+    # the one-hot and pooling contractions of `fit` as BLAS products, not numpy's default loops
+    return np.einsum(*args, optimize=True)
+
+
 def fit(data: EnvData, table: ModuleTable, weights: FloatArray, prior: float) -> EnvModel:
     """The smoothed model for each row of run weights (B, runs); see the module docstring."""
     w = np.atleast_2d(np.asarray(weights, dtype=np.float64))
@@ -314,9 +320,9 @@ def fit(data: EnvData, table: ModuleTable, weights: FloatArray, prior: float) ->
     R_all = (w @ data.reward.reshape(E, -1)).reshape(B, W + 1, M, X)
     Q_all = (w @ data.rate_counts.reshape(E, -1)).reshape(B, W + 1, M, X)  # records behind the rates
     C_beh, R_beh, Q_beh = C_all[:, W], R_all[:, W], Q_all[:, W]  # after the warm-up: the hierarchy's data
-    C = np.einsum("qm,bmxy->bqxy", table.pool, C_beh)
-    Rs = np.einsum("qm,bmx->bqx", table.pool, R_beh)
-    Rn = np.einsum("qm,bmx->bqx", table.pool, Q_beh)
+    C = _einsum("qm,bmxy->bqxy", table.pool, C_beh)
+    Rs = _einsum("qm,bmx->bqx", table.pool, R_beh)
+    Rn = _einsum("qm,bmx->bqx", table.pool, Q_beh)
     root_counts = C_all.sum(axis=(1, 2, 3))  # (B, X'): next-state marginal of all modules and steps
     root = (root_counts + 1e-12) / (root_counts.sum(axis=1, keepdims=True) + 1e-12 * X)
     total = Q_all.sum(axis=(1, 2, 3))
@@ -328,14 +334,14 @@ def fit(data: EnvData, table: ModuleTable, weights: FloatArray, prior: float) ->
     Ac = np.zeros((X, n_c))
     Ac[np.arange(X), cd.cell_c] = 1.0
     N_A = C.sum(axis=-1)
-    C_B, R_B = np.einsum("bqxy,xc->bqcy", C, Ab), Rs @ Ab
-    C_C, R_C = np.einsum("bqxy,xc->bqcy", C, Ac), Rs @ Ac
+    C_B, R_B = _einsum("bqxy,xc->bqcy", C, Ab), Rs @ Ab
+    C_C, R_C = _einsum("bqxy,xc->bqcy", C, Ac), Rs @ Ac
     N_B, N_C = N_A @ Ab, N_A @ Ac
     # the top: the same ground (and memory) cell, all modules pooled (all steps), then everything pooled
-    pool_C = np.einsum("btmxy,xc->bcy", C_all, Ac)
-    pool_R = np.einsum("btmx,xc->bc", R_all, Ac)
+    pool_C = _einsum("btmxy,xc->bcy", C_all, Ac)
+    pool_R = _einsum("btmx,xc->bc", R_all, Ac)
     pool_N = pool_C.sum(axis=-1)
-    pool_Rn = np.einsum("btmx,xc->bc", Q_all, Ac)
+    pool_Rn = _einsum("btmx,xc->bc", Q_all, Ac)
     P_top = (pool_C + a * root[:, None, :]) / (pool_N + a)[..., None]  # (B, n_c, X')
     r_top = (pool_R + a * root_rate[:, None]) / (pool_Rn + a)
     Rn_A, Rn_B, Rn_C = Rn, Rn @ Ab, Rn @ Ac
@@ -351,12 +357,12 @@ def fit(data: EnvData, table: ModuleTable, weights: FloatArray, prior: float) ->
     rate = np.empty((B, W + 1, len(table.keys), X))
     env[:, W], rate[:, W] = P_A, r_A
     if W:  # warm-up step t: (t, m, x) -> (t, all modules, x) -> (t, all modules, ground) -> later steps' top
-        C_w = np.einsum("qm,btmxy->btqxy", table.pool, C_all[:, :W])
-        R_w = np.einsum("qm,btmx->btqx", table.pool, R_all[:, :W])
-        Rn_w = np.einsum("qm,btmx->btqx", table.pool, Q_all[:, :W])
+        C_w = _einsum("qm,btmxy->btqxy", table.pool, C_all[:, :W])
+        R_w = _einsum("qm,btmx->btqx", table.pool, R_all[:, :W])
+        Rn_w = _einsum("qm,btmx->btqx", table.pool, Q_all[:, :W])
         C_t, R_t = C_all[:, :W].sum(axis=2), R_all[:, :W].sum(axis=2)  # (B, W, X, X'), (B, W, X)
         N_t, Rn_t = C_t.sum(axis=-1), Q_all[:, :W].sum(axis=2)
-        C_tc, R_tc, N_tc, Rn_tc = np.einsum("btxy,xc->btcy", C_t, Ac), R_t @ Ac, N_t @ Ac, Rn_t @ Ac
+        C_tc, R_tc, N_tc, Rn_tc = _einsum("btxy,xc->btcy", C_t, Ac), R_t @ Ac, N_t @ Ac, Rn_t @ Ac
         P_tc = (C_tc + a * P_top[:, None]) / (N_tc + a)[..., None]
         r_tc = (R_tc + a * r_top[:, None]) / (Rn_tc + a)
         P_t = (C_t + a * P_tc[:, :, cd.cell_c, :]) / (N_t + a)[..., None]
@@ -367,7 +373,7 @@ def fit(data: EnvData, table: ModuleTable, weights: FloatArray, prior: float) ->
             # aged cell falls back to its module's own warm-up answer, not to that of all modules pooled
             At = np.zeros((X, int(cd.triple.max(initial=0)) + 1))
             At[np.arange(X), cd.triple] = 1.0
-            C_wt = np.einsum("btqxy,xc->btqcy", C_w, At)[:, :, :, cd.triple]
+            C_wt = _einsum("btqxy,xc->btqcy", C_w, At)[:, :, :, cd.triple]
             R_wt, N_wt, Rn_wt = ((v @ At)[..., cd.triple] for v in (R_w, N_w, Rn_w))
             prior_w = np.where(cd.single_triple[:, None], prior_w, (C_wt + a * prior_w) / (N_wt + a)[..., None])
             prior_rw = np.where(cd.single_triple, prior_rw, (R_wt + a * prior_rw) / (Rn_wt + a))
