@@ -357,27 +357,40 @@ def fit(data: EnvData, table: ModuleTable, weights: FloatArray, prior: float) ->
     rate = np.empty((B, W + 1, len(table.keys), X))
     env[:, W], rate[:, W] = P_A, r_A
     if W:  # warm-up step t: (t, m, x) -> (t, all modules, x) -> (t, all modules, ground) -> later steps' top
-        C_w = _einsum("qm,btmxy->btqxy", table.pool, C_all[:, :W])
+        C_w = np.empty((B, W, len(table.keys), X, X))  # pooled per entry (0/1 pools of integer counts)
+        for q, row in enumerate(table.pool):
+            ms = np.flatnonzero(row)
+            if ms.size == 1:
+                C_w[:, :, q] = C_all[:, :W, ms[0]]
+            else:
+                np.sum(C_all[:, :W, ms], axis=2, out=C_w[:, :, q])
         R_w = _einsum("qm,btmx->btqx", table.pool, R_all[:, :W])
         Rn_w = _einsum("qm,btmx->btqx", table.pool, Q_all[:, :W])
+        N_all_w = C_all[:, :W].sum(axis=-1)  # counts are integers: any summation order is exact
         C_t, R_t = C_all[:, :W].sum(axis=2), R_all[:, :W].sum(axis=2)  # (B, W, X, X'), (B, W, X)
-        N_t, Rn_t = C_t.sum(axis=-1), Q_all[:, :W].sum(axis=2)
+        N_t, Rn_t = N_all_w.sum(axis=2), Q_all[:, :W].sum(axis=2)
         C_tc, R_tc, N_tc, Rn_tc = _einsum("btxy,xc->btcy", C_t, Ac), R_t @ Ac, N_t @ Ac, Rn_t @ Ac
         P_tc = (C_tc + a * P_top[:, None]) / (N_tc + a)[..., None]
         r_tc = (R_tc + a * r_top[:, None]) / (Rn_tc + a)
         P_t = (C_t + a * P_tc[:, :, cd.cell_c, :]) / (N_t + a)[..., None]
         r_t = (R_t + a * r_tc[:, :, cd.cell_c]) / (Rn_t + a)
-        N_w = C_w.sum(axis=-1)
+        N_w = _einsum("qm,btmx->btqx", table.pool, N_all_w)
         prior_w, prior_rw = P_t[:, :, None], r_t[:, :, None]
         if not cd.single_triple.all():  # an age class: (t, q, x) -> (t, q, x's triple) first, so that a thin
             # aged cell falls back to its module's own warm-up answer, not to that of all modules pooled
             At = np.zeros((X, int(cd.triple.max(initial=0)) + 1))
             At[np.arange(X), cd.triple] = 1.0
-            C_wt = _einsum("btqxy,xc->btqcy", C_w, At)[:, :, :, cd.triple]
+            n_tri = At.shape[1]  # x = triple * A + age class: a triple's x are contiguous
+            C_wt = C_w.reshape(B, W, -1, n_tri, X // n_tri, X).sum(axis=4)[:, :, :, cd.triple]
             R_wt, N_wt, Rn_wt = ((v @ At)[..., cd.triple] for v in (R_w, N_w, Rn_w))
-            prior_w = np.where(cd.single_triple[:, None], prior_w, (C_wt + a * prior_w) / (N_wt + a)[..., None])
+            C_wt += a * prior_w
+            C_wt /= (N_wt + a)[..., None]
+            np.copyto(C_wt, prior_w, where=cd.single_triple[:, None])
+            prior_w = C_wt
             prior_rw = np.where(cd.single_triple, prior_rw, (R_wt + a * prior_rw) / (Rn_wt + a))
-        env[:, :W] = (C_w + a * prior_w) / (N_w + a)[..., None]
+        C_w += a * prior_w
+        C_w /= (N_w + a)[..., None]
+        env[:, :W] = C_w
         rate[:, :W] = (R_w + a * prior_rw) / (Rn_w + a)
     init = w @ data.init
     p0 = init / init.sum(axis=1, keepdims=True)
