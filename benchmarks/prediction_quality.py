@@ -63,6 +63,7 @@ SHELTER = ("--nstates 4 --s0 3 --n0 4 --n0x0 1 --c0x0 0 --p0x0 0.18 --n0x1 0 --c
 SMALL_BASES = {"foraging": ["1383"], "aggregation": ["search"], "shelter": ["search"]}
 FULL_BASES = {"foraging": ["455", "947", "1383", "1225"], "aggregation": ["search"], "shelter": ["search"]}
 
+PLAIN = {"entry_age": ""}  # the model family as these results were computed (its entry age came later)
 ESTIMATORS: list[tuple[str, str, dict]] = [
     ("naive", "naive", {}),
     ("dwis", "dwis", {}),
@@ -72,12 +73,12 @@ ESTIMATORS: list[tuple[str, str, dict]] = [
     ("dawis", "dawis", {}),
     ("mis", "mis", {}),
     ("mis tail=10", "mis", {"tail": 10}),
-    ("model", "model", {}),
-    ("model nomem", "model", {"memory": False}),
-    ("dr", "dr", {}),
-    ("dr w=50", "dr", {"window": 50}),
-    ("wdr", "wdr", {}),
-    ("wdr w=50", "wdr", {"window": 50}),
+    ("model", "model", PLAIN),
+    ("model nomem", "model", {**PLAIN, "memory": False}),
+    ("dr", "dr", PLAIN),
+    ("dr w=50", "dr", {**PLAIN, "window": 50}),
+    ("wdr", "wdr", PLAIN),
+    ("wdr w=50", "wdr", {**PLAIN, "window": 50}),
 ]
 
 
