@@ -49,7 +49,6 @@ IntArray = npt.NDArray[np.int64]
 ModuleKey = tuple[int, int]
 
 OWN, SAME_CODE, REPLACED, POOLED = 0, 1, 2, 3  # where a module's model comes from (ModuleTable.kind)
-
 TableKey = tuple[ModuleKey, int]  # a module and the behaviour module it replaces (-1: none / not needed)
 LAMBDA_BYTES = 64e6  # memory for the stored value functions of one chunk of targets (forward_gradients)
 
