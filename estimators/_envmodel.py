@@ -451,6 +451,17 @@ def _successor_values(lam: FloatArray, same: npt.NDArray[np.bool_], reset: IntAr
     return np.where(same[None, :, :, None], lam[:, None, :, 0, :], entering)
 
 
+def _to_entry_twins(mass: FloatArray, reset: IntArray) -> FloatArray:
+    """mass[..., x] moved to x's entry twin reset[x] and summed there (the adjoint of indexing by reset).
+
+    The twins are contiguous (EnvCoding: x = triple * A + age class, reset[x] = triple * A), so each
+    twin's share is one reduceat slice: O(X), where a 0/1 matrix product is O(X^2)."""
+    starts = np.flatnonzero(np.diff(reset, prepend=-1))
+    out = np.zeros_like(mass)
+    out[..., reset[starts]] = np.add.reduceat(mass, starts, axis=-1)
+    return out
+
+
 StepHook = Callable[[int, FloatArray, FloatArray, FloatArray], None]
 
 
@@ -495,6 +506,32 @@ def backward(env: FloatArray, rate: FloatArray, ch: Chains, T: int, hook: StepHo
 SourceHook = Callable[[int, slice], tuple[FloatArray | None, FloatArray | None]]
 
 
+class _StepPairs:
+    """out[tau] += y_t^T L_t over steps t (y_t, L_t: (k, S, S, X); the product pairs x with x' over S),
+    a block of steps at a time: one step's (X x S) by (S x X) product is too thin for BLAS, a block's
+    (X x block*S) by (block*S x X) is not (5x faster at X = 160)."""
+
+    def __init__(self, out: FloatArray, block: int = 32) -> None:
+        self.out, self.n, self.tau = out, 0, 0
+        k, S, X = out.shape[1], out.shape[2], out.shape[-1]
+        self.y = np.empty((k, S, block, S, X))
+        self.L = np.empty_like(self.y)
+
+    def add(self, tau: int, y: FloatArray, L: FloatArray) -> None:
+        if self.n and (tau != self.tau or self.n == self.y.shape[2]):
+            self.flush()
+        self.tau = tau
+        self.y[:, :, self.n], self.L[:, :, self.n] = y, L
+        self.n += 1
+
+    def flush(self) -> None:
+        if self.n:
+            k, S, _, _, X = self.y.shape
+            y = self.y[:, :, : self.n].reshape(k, S, -1, X)
+            self.out[self.tau] += np.swapaxes(y, 2, 3) @ self.L[:, :, : self.n].reshape(k, S, -1, X)
+            self.n = 0
+
+
 def adjoint(env: FloatArray, rate: FloatArray, ch: Chains, T: int, start: FloatArray,
             source: SourceHook | None = None, final_only: bool = False) -> tuple[FloatArray, FloatArray, FloatArray]:
     """Derivatives, with respect to the fitted model, of linear functionals of the value functions.
@@ -516,7 +553,6 @@ def adjoint(env: FloatArray, rate: FloatArray, ch: Chains, T: int, start: FloatA
     chunk = max(1, int(LAMBDA_BYTES // (8 * max(T, 1) * S * 2 * X)))
     same = np.eye(S, dtype=bool)
     diag = np.arange(S)
-    to_twin = None if ch.reset is None else np.eye(X)[:, ch.reset].T  # [x, reset[x]] = 1
     for lo in range(0, K, chunk):
         part = slice(lo, min(K, lo + chunk))
         sub = ch.part(part)
@@ -528,6 +564,7 @@ def adjoint(env: FloatArray, rate: FloatArray, ch: Chains, T: int, start: FloatA
         Gj = np.zeros((n_tau, kc, S, X, X))
         Grj = np.zeros((n_tau, kc, S, X))
         z = np.empty((kc, S, S, X))
+        pairs = _StepPairs(Gj)
         for t in range(T - 1):
             tau = time_class(t, n_tau - 1)
             y = d[:, :, 0, None, :] * sub.F
@@ -535,7 +572,7 @@ def adjoint(env: FloatArray, rate: FloatArray, ch: Chains, T: int, start: FloatA
             q, m_next = source(t, part) if source is not None else (None, None)
             if q is not None:
                 y -= q
-            Gj[tau] += np.swapaxes(y, 2, 3) @ _successor_values(lams[t + 1], same, sub.reset)
+            pairs.add(tau, y, _successor_values(lams[t + 1], same, sub.reset))
             if not final_only or t == T - 2:
                 Grj[tau] += y.sum(axis=2)
             for m, (kk, jj) in groups:
@@ -544,9 +581,10 @@ def adjoint(env: FloatArray, rate: FloatArray, ch: Chains, T: int, start: FloatA
             stay = z[:, diag, diag, :]
             nxt[:, :, 0, :] = stay
             nxt[:, :, 1, :] = z.sum(axis=1) - stay
-            if to_twin is not None:  # the robots entering a state move to their x's entry twin
-                nxt[:, :, 1, :] = nxt[:, :, 1, :] @ to_twin
+            if sub.reset is not None:  # the robots entering a state move to their x's entry twin
+                nxt[:, :, 1, :] = _to_entry_twins(nxt[:, :, 1, :], sub.reset)
             d = nxt if m_next is None else nxt + m_next
+        pairs.flush()
         rows = np.arange(lo, lo + kc)
         for tau in range(n_tau):
             for j in range(S):

@@ -203,6 +203,11 @@ def memo(func: Callable[[FloatArray], FloatArray]) -> Callable[[FloatArray], Flo
     return wrapped
 
 
+def _paired(G: FloatArray, d: FloatArray) -> FloatArray:
+    """out[b, k] = sum of G[k] * d[b] over all their axes: one BLAS product (einsum's C loop took minutes)."""
+    return (G.reshape(G.shape[0], -1) @ d.reshape(d.shape[0], -1).T).T
+
+
 def _chunks(total: int, per_item_bytes: float, budget: float) -> list[slice]:
     size = max(1, int(budget // max(per_item_bytes, 1.0)))
     return [slice(lo, min(total, lo + size)) for lo in range(0, total, size)]
@@ -239,7 +244,7 @@ def model(nb: Neighbourhood, opts: Mapping[str, Any]) -> list[RunStats]:
         value = r0_weight * point.r0[0] + lam0 @ point.p0[0]
         out = np.empty((c.shape[0], K))
         for rows, dm in refits(st, c, prior, point):
-            dv = (np.einsum("ktqxy,btqxy->bk", G, dm.env) + np.einsum("ktqx,btqx->bk", Gr, dm.rate)
+            dv = (_paired(G, dm.env) + _paired(Gr, dm.rate)
                   + dm.p0 @ lam0.T + r0_weight * dm.r0[:, None])
             out[rows] = N * (value[None, :] + dv)
         return out
@@ -433,7 +438,7 @@ def _doubly_robust(nb: Neighbourhood, opts: Mapping[str, Any], weighted: bool) -
         model_point = fit(st.data, st.table, np.ones((1, nb.E)), prior)
         G, Gr = _dr_sensitivity(nb, st, model_point, opts, weighted)
         for rows, dm in refits(st, c, prior, model_point):
-            out[rows] += np.einsum("ktqxy,btqxy->bk", G, dm.env) + np.einsum("ktqx,btqx->bk", Gr, dm.rate)
+            out[rows] += _paired(G, dm.env) + _paired(Gr, dm.rate)
         return out
 
     out = []
