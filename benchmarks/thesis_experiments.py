@@ -289,9 +289,10 @@ def build_plan(run_dir: Path, experiment: str, mission: str, scale: Scale, seed:
 
 def run_experiment(experiment: str, mission: str, scale: Scale, run_dir: Path, *, workers: int = 2, seed: int = 0,
                    simulate: Callable[[SimJob], Trace] | None = run_job, max_bases: int | None = None,
-                   search_records: Path = SEARCH_RECORDS, published: Path | None = None,
+                   search_records: Path = SEARCH_RECORDS, published: Path | None = None, estimate: bool = True,
                    ) -> tuple[dict, list[PredictionResult], dict]:
-    """Simulate what is missing, then predict: (plan, one PredictionResult per base and kind, session times)."""
+    """Simulate what is missing, then predict (unless not `estimate`): (plan, one PredictionResult per base and
+    kind, session times)."""
     started, cpu0 = time.time(), _cpu()
     store = RunStore(run_dir, mission, scale.steps, scale.robots)
     seeds = derive_seeds(seed, scale.runs)
@@ -312,7 +313,7 @@ def run_experiment(experiment: str, mission: str, scale: Scale, run_dir: Path, *
     m = Measurer(store, seeds, None, None)  # every run is there now: read only
     results = []
     specs = [(name, name, {"ci": True}) for name in ESTIMATORS]
-    for b in plan["bases"]:
+    for b in plan["bases"] if estimate else ():
         base, traces = parse_fsm(b["fsm"], max_states=None), m.traces(b["fsm"])
         for kind in KINDS[experiment]:
             ts = [t for t in b["targets"] if t["kind"] == kind]
@@ -1192,6 +1193,8 @@ def main(argv: Sequence[str] | None = None, simulate: Callable[[SimJob], Trace] 
                                               "search; tiny: 2)")
     ap.add_argument("--report-only", action="store_true", help="rebuild the report from the stored runs; simulate "
                                                                "nothing")
+    ap.add_argument("--simulate-only", action="store_true", help="simulate what is missing and log the session; "
+                                                                 "estimate nothing (a later --report-only does)")
     ap.add_argument("--from-csv", action="store_true", help="rebuild the report, its figures and recording from its "
                                                             "committed results.csv, plan.json and sessions.jsonl "
                                                             "(no run directory needed: a fresh checkout can)")
@@ -1209,18 +1212,23 @@ def main(argv: Sequence[str] | None = None, simulate: Callable[[SimJob], Trace] 
     out = args.out or ((ROOT / "docs/results" if args.scale == "full" else run_dir / "results")
                        / f"{args.experiment}-{args.mission}{suffix}")
     command = shlex.join([".venv/bin/python", "benchmarks/thesis_experiments.py", *argv])
+    if args.simulate_only and (args.report_only or args.from_csv):
+        raise PfsmError("--simulate-only simulates and reports nothing: it cannot go with --report-only or --from-csv")
     if args.from_csv:
         return report_from_csv(out, args.experiment, args.mission, args.scale, command)
     plan, results, session = run_experiment(args.experiment, args.mission, scale, run_dir, workers=args.workers,
                                             seed=args.seed, simulate=None if args.report_only else simulate,
                                             max_bases=args.bases, search_records=args.search_records,
-                                            published=out / "plan.json")
-    if not results:
+                                            published=out / "plan.json", estimate=not args.simulate_only)
+    if not results and not args.simulate_only:
         raise PfsmError("no base with targets: nothing to report")
     session["command"] = command
     log = run_dir / f"sessions-{args.experiment}.jsonl"
     with open(log, "a") as fh:
         fh.write(json.dumps(session) + "\n")
+    if args.simulate_only:
+        print(f"simulated {session['simulated']} runs in {session['wall_s']:.0f} s; no report", file=sys.stderr)
+        return log
     sessions = [json.loads(line) for line in log.read_text().splitlines() if line.strip()]
     out.mkdir(parents=True, exist_ok=True)
     write_csv(rows_of(plan, results, scale.runs), out / "results.csv")

@@ -336,6 +336,19 @@ def test_a_second_report_simulates_nothing(tiny):
     assert "2 session(s)" in report.read_text()
 
 
+def test_simulate_only_then_report_only_is_the_same_report(tiny, tmp_path):
+    tmp, report, total = tiny
+    sim = Counting()
+    log = te.main(_argv(tmp_path, "prediction", "--simulate-only"), simulate=sim)
+    assert sim.calls == total and not (tmp_path / "out").exists()  # every run, and no report
+    assert [json.loads(s)["simulated"] for s in log.read_text().splitlines()] == [total]
+    later = te.main(_argv(tmp_path, "prediction", "--report-only"))
+    assert (later.parent / "results.csv").read_text() == (report.parent / "results.csv").read_text()
+    assert "2 session(s)" in later.read_text()  # the simulation's machine time is in the report
+    with pytest.raises(PfsmError, match="cannot go with"):
+        te.main(_argv(tmp_path, "prediction", "--simulate-only", "--report-only"))
+
+
 def test_report_only_refuses_missing_runs(tmp_path):
     with pytest.raises(PfsmError, match="without --report-only"):
         te.main(_argv(tmp_path, "prediction", "--report-only"))
