@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 from scipy import sparse
+from threadpoolctl import threadpool_limits
 
 from sim.errors import FSMError, PfsmError
 from sim.fsm import FSM, Variant, emit_fsm, parse_fsm, state_index_map, transition_likelihood
@@ -489,7 +490,15 @@ def _is_real(x: Any) -> bool:
 
 
 def run_estimator(nb: Neighbourhood, name: str, options: Mapping[str, Any]) -> list[Prediction]:
-    """Score every target of `nb` with one estimator; bootstrap intervals when `ci` is set."""
+    """Score every target of `nb` with one estimator; bootstrap intervals when `ci` is set.
+
+    BLAS runs on one thread: the products are small (X ~ 160 environment states), where a second
+    thread costs more than it gives, and it costs 8x when simulation workers hold the cores."""
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _run_estimator(nb, name, options)
+
+
+def _run_estimator(nb: Neighbourhood, name: str, options: Mapping[str, Any]) -> list[Prediction]:
     info = get_estimator(name)
     opts = _check_options(info, options)
     opts["reward"] = nb.resolve_reward(opts["reward"])

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from test_estimators_hand import PI, B, tiny_traces
 
-from estimators import EstimatorError, Neighbourhood, Prediction, estimate, list_estimators, rank
+from estimators import EstimatorError, Neighbourhood, Prediction, _core, estimate, list_estimators, rank
 from estimators._core import get_estimator
 from estimators._synthetic import simulate_synthetic
 from sim.errors import PfsmError
@@ -60,6 +60,21 @@ def test_registry_describes_every_estimator():
     assert options["dwis"] == {"gamma": 0.99, "window": None, "impossible": "drop"}
     assert options["dois"] == {"gamma": 0.99}
     assert options["ire"] == {"gamma": 0.98} and options["pdis"] == {"window": None}
+
+
+def test_estimators_run_blas_on_one_thread_and_give_the_threads_back(synth, monkeypatch):
+    from threadpoolctl import threadpool_info
+
+    def blas_threads() -> list[int]:
+        return [lib["num_threads"] for lib in threadpool_info() if lib["user_api"] == "blas"]
+
+    seen = []
+    info = get_estimator("naive")
+    spy = dataclasses.replace(info, func=lambda nb, opts: seen.append(blas_threads()) or info.func(nb, opts))
+    monkeypatch.setitem(_core._REGISTRY, "naive", spy)
+    before = blas_threads()
+    estimate("naive", THREE, [THREE], synth)
+    assert seen == [[1] * len(before)] and blas_threads() == before
 
 
 def test_one_prediction_per_target_in_order(synth):
