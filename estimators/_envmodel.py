@@ -451,12 +451,15 @@ def _successor_values(lam: FloatArray, same: npt.NDArray[np.bool_], reset: IntAr
     return np.where(same[None, :, :, None], lam[:, None, :, 0, :], entering)
 
 
-def _to_entry_twins(mass: FloatArray, reset: IntArray) -> FloatArray:
-    """mass[..., x] moved to x's entry twin reset[x] and summed there (the adjoint of indexing by reset).
+def _twin_groups(reset: IntArray) -> IntArray:
+    """Where each entry twin's group of x starts. The groups are contiguous (EnvCoding: x = triple * A +
+    age class, reset[x] = triple * A), so `_to_entry_twins` sums each with one reduceat slice."""
+    return np.flatnonzero(np.diff(reset, prepend=-1))
 
-    The twins are contiguous (EnvCoding: x = triple * A + age class, reset[x] = triple * A), so each
-    twin's share is one reduceat slice: O(X), where a 0/1 matrix product is O(X^2)."""
-    starts = np.flatnonzero(np.diff(reset, prepend=-1))
+
+def _to_entry_twins(mass: FloatArray, reset: IntArray, starts: IntArray) -> FloatArray:
+    """mass[..., x] moved to x's entry twin reset[x] and summed there (the adjoint of indexing by reset):
+    O(X), where a 0/1 matrix product is O(X^2). `starts`: `_twin_groups(reset)`."""
     out = np.zeros_like(mass)
     out[..., reset[starts]] = np.add.reduceat(mass, starts, axis=-1)
     return out
@@ -553,6 +556,7 @@ def adjoint(env: FloatArray, rate: FloatArray, ch: Chains, T: int, start: FloatA
     chunk = max(1, int(LAMBDA_BYTES // (8 * max(T, 1) * S * 2 * X)))
     same = np.eye(S, dtype=bool)
     diag = np.arange(S)
+    twin_starts = None if ch.reset is None else _twin_groups(ch.reset)  # once: the loop below is per step
     for lo in range(0, K, chunk):
         part = slice(lo, min(K, lo + chunk))
         sub = ch.part(part)
@@ -582,7 +586,7 @@ def adjoint(env: FloatArray, rate: FloatArray, ch: Chains, T: int, start: FloatA
             nxt[:, :, 0, :] = stay
             nxt[:, :, 1, :] = z.sum(axis=1) - stay
             if sub.reset is not None:  # the robots entering a state move to their x's entry twin
-                nxt[:, :, 1, :] = _to_entry_twins(nxt[:, :, 1, :], sub.reset)
+                nxt[:, :, 1, :] = _to_entry_twins(nxt[:, :, 1, :], sub.reset, twin_starts)
             d = nxt if m_next is None else nxt + m_next
         pairs.flush()
         rows = np.arange(lo, lo + kc)
