@@ -118,8 +118,8 @@ def main() -> None:
         say(f"## {regime} rewards: mean score {traces.mean_score:.1f}, {rewarded:.0f} rewarded steps per run")
         say(f"{'estimator':<32} {'wall s':>8} {'CPU s':>8} {'CPU ms/target':>14}   (30 targets)")
         cases = [(name, {}) for name in names]
-        cases += [("dwis", {"ci": True, "n_boot": 200}), ("cwpdis", {"ci": True, "n_boot": 200}),
-                  ("pdis", {"window": 100}), ("dwis", {"likelihood": "seed"})]
+        cases += [(name, {"ci": True, "n_boot": 200}) for name in ("dwis", "cwpdis", "model", "mis", "dr", "wdr")]
+        cases += [("pdis", {"window": 100}), ("dwis", {"likelihood": "seed"})]
         for name, options in cases:
             label = name + (" (" + ", ".join(f"{k}={v}" for k, v in options.items()) + ")" if options else "")
             wall, cpu = timed(fsm, targets, traces, name, args.repeat, **options)
