@@ -37,6 +37,23 @@ than random.
   [1, 23]), so their sum is the next candidate there; fixed on 2026-12-24, after replicate 3, so its test
   is on replicates not yet simulated: 4 on in foraging and shelter, 3 on in aggregation.
 
+- `dwis strata=10` ("dwis-strata"). Why shelter's false gains (2026-12-24, on one base of each mission: shelter
+  replicate 1's search-turns-replace-seed-5, foraging 947 and aggregation search-default-seed-2 of replicate
+  0): D_WIS's weight for a record is the product of the robot's decisions from the record to the episode's
+  end, so an early record's weight multiplies more ratios than a late one's, and under any real change the
+  products of the base's decisions shrink and spread with their length. Self-normalised within a
+  (run, state) group, the weights then move the group's mean toward its late records: every visible target
+  of the three bases moves the weighted mean record time later, by +30 to +470 steps in shelter and up to
+  +1,170 in foraging and aggregation. Within a group the return g rises with time in shelter (median
+  Spearman +0.44: robots gather in the shelter, and its reward is the count inside), and falls in foraging
+  (-0.18) and aggregation (-0.46; the last steps' returns are cut at the episode's end, aggregation's
+  rewards come early). So the same shift reads as a gain in shelter and as a loss elsewhere, growing with
+  how far the target is from the base and not with what it does. The strata self-normalise within 10 equal
+  time bins of a state's records (250 steps, 2.5 discount horizons) and average the bins with the base's
+  record counts, so a weight can move a state's mean only among records of the same time. B = 10 fixed
+  before the variant was scored on any target; the three bases above are where the mechanism was read, so
+  the replicates holding them are not a clean test of it; foraging's replicate 5, simulated after, is.
+
 No other setting of any is tried here. The base traces come from each
 report's run directory (its RunStore), re-simulated on the report's seeds where missing (10 bases x 30 runs a
 replicate, 8 x 30 a prediction experiment; the simulator is deterministic, and `dwis` recomputed from them
@@ -74,14 +91,15 @@ from sim.fsm import Variant, parse_fsm  # noqa: E402
 
 #: name -> dwis's options; each fixed before it saw any data (the module's docstring says when)
 VARIANTS = {"dwis-w300": {"window": 300}, "dwis-credit": {"reward": "credit"}, "dwis-lower": {"impossible": "lower"},
-            "dwis-w100": {"window": 100}}
+            "dwis-w100": {"window": 100}, "dwis-strata": {"strata": 10}}
 #: an operator ranking (OPERATOR_RANKINGS' rule) over a variant's column: name -> the variant
 OPERATOR_VARIANTS = {"dwis-w100+op": "dwis-w100"}
 #: name -> the first replicate it had not seen (per mission where they differ): its held-out test is on the
 #: replicates from there on
 HELD_OUT_FROM: dict[str, int | dict[str, int]] = {
     "dwis-w300": 0, "dwis-credit": 0, "dwis-lower": 3, "dwis-w100": 3,
-    "dwis-w100+op": {"foraging": 4, "aggregation": 3, "shelter": 4}}
+    "dwis-w100+op": {"foraging": 4, "aggregation": 3, "shelter": 4},
+    "dwis-strata": {"foraging": 5, "aggregation": 3, "shelter": 4}}
 COMPARED = ("dwis", "dawis", "rdwis", "pdis")  # the D_WIS family and plain per-decision IS, from the CSV
 
 

@@ -476,6 +476,8 @@ def _check_options(info: EstimatorInfo, options: Mapping[str, Any]) -> dict[str,
         raise EstimatorError(f"gamma={opts['gamma']!r}: expected a number in (0, 1]")
     if "window" in opts and opts["window"] is not None and (not _is_int(opts["window"]) or opts["window"] < 1):
         raise EstimatorError(f"window={opts['window']!r}: expected None or an integer >= 1")
+    if "strata" in opts and opts["strata"] is not None and (not _is_int(opts["strata"]) or opts["strata"] < 1):
+        raise EstimatorError(f"strata={opts['strata']!r}: expected None or an integer >= 1")
     if "impossible" in opts and opts["impossible"] not in ("drop", "lower"):
         raise EstimatorError(f"impossible={opts['impossible']!r}: expected 'drop' or 'lower'")
     return opts

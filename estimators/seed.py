@@ -215,6 +215,33 @@ def _group_sums(lw: FloatArray, values: FloatArray, rec: dict[str, Any]) -> tupl
     return sum_wg, sum_w, scale, ess_k
 
 
+def _time_strata(nb: Neighbourhood, rec: dict[str, Any], gamma: float, reward: str, strata: int) -> dict[str, Any]:
+    """D_WIS's records regrouped by (run, state, time bin), bin = t * strata // (T - 1): the order that sorts
+    them so, the fine groups' starts and sizes, and the starts of the (run, state) groups among the fine ones
+    (every (run, state) group of `rec` holds at least one record, so they come in `rec`'s order)."""
+    def make() -> dict[str, Any]:
+        coarse = np.repeat(np.arange(rec["starts"].size), rec["sizes"])
+        key = coarse * strata + rec["rec_t"] * strata // (nb.T - 1)
+        order = np.argsort(key, kind="stable")
+        key = key[order]
+        starts = np.flatnonzero(np.r_[True, key[1:] != key[:-1]]) if key.size else np.zeros(0, int)
+        fine_coarse = key[starts] // strata
+        return {"order": order, "starts": starts, "sizes": np.diff(np.r_[starts, key.size]),
+                "coarse_starts": np.flatnonzero(np.r_[True, fine_coarse[1:] != fine_coarse[:-1]])}
+    return nb.cached(("dwis_strata", gamma, reward, strata), make)
+
+
+def _stratified_wis(lw: FloatArray, values: FloatArray, rec: dict[str, Any],
+                    fine: dict[str, Any]) -> tuple[FloatArray, FloatArray]:
+    """Per (run, state) group and target: the mean over its time bins, each weighted by its record count, of
+    the bin's self-normalised sum w g / sum w (0 where the bin's weights are all 0, as D_WIS's groups); and
+    per target the ESS of all the records' weights pooled."""
+    o = fine["order"]
+    sum_wg, sum_w, _, ess_k = _group_sums(lw[o], values[o], fine)
+    per_bin = safe_div(sum_wg, sum_w) * fine["sizes"][:, None]
+    return np.add.reduceat(per_bin, fine["coarse_starts"], axis=0) / rec["count"][:, None], ess_k
+
+
 def _dwis_like(nb: Neighbourhood, opts: Mapping[str, Any], ordinary: bool, by_records: bool = False) -> list[RunStats]:
     """D_WIS / D_OIS: the score times the mean over states of (target value / behaviour value); with
     `by_records`, each state's ratio weighted by its share of the records instead of 1/S."""
@@ -226,7 +253,8 @@ def _dwis_like(nb: Neighbourhood, opts: Mapping[str, Any], ordinary: bool, by_re
     records = records.reshape(E, S)
     wis_es = np.zeros((K, E * S))
     ess_k = np.zeros(K)
-    window, impossible = opts.get("window"), opts.get("impossible", "drop")
+    window, impossible, strata = opts.get("window"), opts.get("impossible", "drop"), opts.get("strata") or 1
+    fine = _time_strata(nb, rec, float(opts["gamma"]), opts["reward"], strata) if strata > 1 else None
     forward = impossible == "lower" or (window is not None and window < nb.T - 1)  # per record, not per segment
     rows = rec["g"].size if forward else E * nb.N * rec["k_max"]
     chunk = max(1, int(4e6 // max(1, rows)))  # bound the (records or segments x targets) array
@@ -238,6 +266,10 @@ def _dwis_like(nb: Neighbourhood, opts: Mapping[str, Any], ordinary: bool, by_re
                                                      float(opts["gamma"]))
             else:
                 lw, values = _record_log_weights(nb, rec, opts["likelihood"], cols), rec["g"]
+            if fine is not None:
+                wis, ess_k[cols] = _stratified_wis(lw, values, rec, fine)
+                wis_es[cols][:, rec["groups"]] = wis.T
+                continue
             sum_wg, sum_w, top, ess_k[cols] = _group_sums(lw, values, rec)
             if ordinary:  # sum rho g / record count: bring every group to one scale
                 best = top.max(axis=0, initial=-np.inf)
@@ -269,8 +301,10 @@ def _dwis_like(nb: Neighbourhood, opts: Mapping[str, Any], ordinary: bool, by_re
 @register_estimator("dwis", "D_WIS (thesis Alg. 1): per-state discounted returns, per-decision weights, WIS "
                     "(option window=L: each record weighted by its next L decisions only, not all to the episode's "
                     "end; impossible='lower': a record the target cannot follow keeps the return it collected "
-                    "before the impossible decision, instead of dropping out)",
-                    {"gamma": 0.99, "window": None, "impossible": "drop"}, needs_rewards=True)
+                    "before the impossible decision, instead of dropping out; strata=B: each state's records "
+                    "self-normalised within B equal time bins, then averaged with the base's record counts, so "
+                    "that weights cannot move a state's mean to records of another time)",
+                    {"gamma": 0.99, "window": None, "impossible": "drop", "strata": None}, needs_rewards=True)
 def dwis(nb: Neighbourhood, opts: Mapping[str, Any]) -> list[RunStats]:
     return _dwis_like(nb, opts, ordinary=False)
 

@@ -57,7 +57,7 @@ def test_registry_describes_every_estimator():
         assert d["description"] and isinstance(d["options"], dict)
         assert d["common_options"]["likelihood"] == "automode"
     options = {d["name"]: d["options"] for d in list_estimators()}
-    assert options["dwis"] == {"gamma": 0.99, "window": None, "impossible": "drop"}
+    assert options["dwis"] == {"gamma": 0.99, "window": None, "impossible": "drop", "strata": None}
     assert options["dois"] == {"gamma": 0.99}
     assert options["ire"] == {"gamma": 0.98} and options["pdis"] == {"window": None}
 
@@ -133,6 +133,10 @@ def test_bad_window_and_states(synth):
         estimate("dois", THREE, [THREE], synth, window=5)
     with pytest.raises(EstimatorError, match="impossible='skip': expected 'drop' or 'lower'"):
         estimate("dwis", THREE, [THREE], synth, impossible="skip")
+    with pytest.raises(EstimatorError, match="strata=0: expected None or an integer >= 1"):
+        estimate("dwis", THREE, [THREE], synth, strata=0)
+    with pytest.raises(EstimatorError, match="no option 'strata'"):
+        estimate("dois", THREE, [THREE], synth, strata=4)
     with pytest.raises(EstimatorError, match="states"):
         estimate("wis", THREE, [THREE], synth, states="some")
 
@@ -210,6 +214,7 @@ def test_identity_for_windowed_and_credit_variants(synth):
     naive = synth.mean_score
     for name in ("pdis", "cwpdis", "dwis"):
         assert estimate(name, THREE, [THREE], synth, window=7)[0].value == pytest.approx(naive)
+    assert estimate("dwis", THREE, [THREE], synth, strata=10)[0].value == pytest.approx(naive)
     for name in ("ois", "pwis", "pdis", "cwpdis", "dwis"):
         assert estimate(name, THREE, [THREE], synth, reward="credit")[0].value == pytest.approx(naive)
 

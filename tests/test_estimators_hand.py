@@ -99,6 +99,18 @@ def test_dwis_and_dois():
     assert value("dois", gamma=0.5) == pytest.approx(1.5 * (1.3671875 / 1.125 + 1.0))
 
 
+def test_dwis_time_strata():
+    # strata=2 over t in [0, T-1) = [0, 4): bins t // 2, so {0, 1} and {2, 3}. gamma = 0.5, weights as above.
+    # run 0, state 0: bin 0 holds A t=1 (0.75, g 1.5) and B t=1 (3.375, 1.5): 1.5; bin 1 holds A t=2 (0.5, 1) and
+    #   B t=2 (2.25, 1): 1. Two records each: WIS_0(0) = (2 * 1.5 + 2 * 1) / 4 = 1.25 = V_0(0).
+    # run 1: one record per state (t=3), unchanged. So WIS(0) = V(0), WIS(1) = V(1): D_WIS = F_bar = 3.
+    # Here the return depends on the step alone, and plain D_WIS's 91/30 is the weights moving state 0's mean
+    # toward the earlier, larger returns (B's weights grow with its remaining stays): what the strata remove.
+    assert value("dwis", gamma=0.5, strata=2) == pytest.approx(3.0)
+    assert value("dwis", gamma=0.5, strata=1) == pytest.approx(91 / 30)  # one bin: D_WIS itself
+    assert value("dwis", gamma=0.5, strata=4) == pytest.approx(3.0)  # a bin per step
+
+
 def test_dwis_with_impossible_decisions():
     # pi0 never leaves state 0 (beta 0): stay 1/0.5 = 2, move 0 -> 1 impossible; state 1 unchanged. gamma = 0.5.
     # drop (the reference): A's records (t=1, 2) meet A's move at t=2: weight 0; B: 2^3 = 8 and 2^2 = 4.
