@@ -110,6 +110,26 @@ def false_gains(rows: list[dict], estimator: str) -> tuple[float, int]:
     return (gains / len(harmful) if harmful else math.nan), len(harmful)
 
 
+#: rankings without reward information (added 2026-12-24, after benchmarks/dwis_time_confound.py found D_WIS's
+#: predicted gains tracking how far a target's weights move from the base's): each puts the targets importance
+#: sampling sees above the others (at the base's mean), and orders them by -> the column named (None: all tied)
+UNINFORMED = {"visible-first": None, "closest-first": "dwis_ess", "dwis-visible-first": "dwis_pred"}
+
+
+def with_uninformed(rows: list[dict]) -> list[dict]:
+    """`rows` with a <name>_pred column per ranking of UNINFORMED (`thesis_experiments.p_k_by_neighbourhood`'s
+    `extra` reads them): the base's mean where IS sees nothing, else the base's mean raised by a hair, plus the
+    ordering column scaled so small that the order never reaches the next target's level."""
+    out = []
+    for r, hidden in zip(rows, te.invisible_to_is(rows), strict=True):
+        cols = {}
+        for name, key in UNINFORMED.items():
+            order = 0.0 if key is None or not np.isfinite(r[key]) else r[key]
+            cols[f"{name}_pred"] = r["base_mean"] if hidden else r["base_mean"] * (1 + 1e-3) + 1e-12 * order
+        out.append({**r, **cols})
+    return out
+
+
 def gap_cell(per: list[dict[str, list[float]]], a: str, b: str = "dwis") -> str:
     gap = paired_difference(per, a, b)
     return (f"{te.fmt(100 * gap[0], 0)} points {te._interval(gap[1], 100, 0)}"
@@ -162,6 +182,14 @@ def report(mission: str, dirs: list[Path]) -> str:
                      f"{first_unseen}..{len(replicates) - 1}, {len({r['base'] for r in unseen})} neighbourhoods, "
                      f"cross-fitted over their bases only): {cell(*held).strip()}: {verdict(*held)}; dwis there "
                      f"{cell(*held_out['dwis']).strip()}; {name} less dwis, paired: {gap_cell(unseen_per, name)}.")
+    uninformed = te.p_k_by_neighbourhood(with_uninformed(pooled), (K,), extra=tuple(UNINFORMED))
+    share = {n: cell(*paired_difference(uninformed, n, "random")).strip() for n in UNINFORMED}
+    lines.append(f"- The targets importance sampling sees first, the others at the base's mean (`UNINFORMED`), pooled: "
+                 f"in a random order (no reward information) {share['visible-first']}; the closest to the base first "
+                 f"(the largest dwis ESS; no reward information) {share['closest-first']}; in dwis's order "
+                 f"{share['dwis-visible-first']}. Paired against closest-first: dwis-visible-first "
+                 f"{gap_cell(uninformed, 'dwis-visible-first', 'closest-first')}, dwis "
+                 f"{gap_cell(uninformed, 'dwis', 'closest-first')}.")
     harm = {e: false_gains(pooled, e) for e in SIGN_ESTIMATORS}
     lines.append(f"- Clearly harmful targets predicted as gains (visible to IS, measured more than {HARM_Z} standard "
                  f"errors below the base, {harm['dwis'][1]} pooled): "

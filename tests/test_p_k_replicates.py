@@ -83,3 +83,22 @@ def test_false_gains_count_clearly_harmful_visible_targets_predicted_as_gains():
             row(12.0, 1.0, 11.0)]  # a gain
     assert pkr.false_gains(rows, "dwis") == (0.5, 2)
     assert math.isnan(pkr.false_gains(rows[2:3], "dwis")[0])
+
+
+def test_uninformed_rankings_put_what_is_sees_first_in_the_named_order():
+    def row(measured, pred, ess):
+        return {"base": "a", "base_mean": 10.0, "measured_mean": measured, "measured_se": 1.0,
+                **{f"{e}_pred": pred for e in te.ESTIMATORS}, "dwis_ess": ess}
+
+    # visible: measured 9 (ESS 50, closest), 14 (ESS 10), 3 (ESS 5, predicted highest); invisible: measured 20
+    rows = pkr.with_uninformed([row(9.0, 10.5, 50.0), row(14.0, 9.0, 10.0), row(3.0, 12.0, 5.0),
+                                row(20.0, 10.0, 80.0)])
+    closest = [r["closest-first_pred"] for r in rows]
+    assert closest[3] == 10.0 and closest[0] > closest[1] > closest[2] > 10.0  # the invisible one last
+    by_dwis = [r["dwis-visible-first_pred"] for r in rows]
+    assert by_dwis[2] > by_dwis[0] > by_dwis[1] > by_dwis[3]
+    assert len({r["visible-first_pred"] for r in rows[:3]}) == 1  # tied: p_k breaks them at random
+    per = te.p_k_by_neighbourhood(rows, (1, 3), extra=tuple(pkr.UNINFORMED))[0]
+    assert per["closest-first"] == pytest.approx([(10 - 9) / 10, (10 - 14) / 10])
+    assert per["dwis-visible-first"] == pytest.approx([(10 - 3) / 10, (10 - 14) / 10])
+    assert per["visible-first"][0] == pytest.approx((10 - (9 + 14 + 3) / 3) / 10)
