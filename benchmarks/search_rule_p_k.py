@@ -16,7 +16,7 @@ reports' `dwis` gives it the base's mean, a probability of 1/2, a width of 0. Th
 first run, a correction: the flat targets, tied on every key, were taken in their index order (the
 search's tie-break); they are now one group of ties broken at random in expectation, as `p_k` breaks
 the reports' ties (`p_k_of_order`), which moved the primary rule's pooled share in foraging from 41 to
-35 %, aggregation 7 to 1 %, shelter -34 to -34 %. Replicate 5 of foraging, simulated after it, is the
+35 % (replicates 0-4), aggregation 7 to 1 %, shelter -34 to -34 %. Replicate 5 of foraging, simulated after it, is the
 test neither version saw.
 
 Two stages, so that the analysis needs no traces:
