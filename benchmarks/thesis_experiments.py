@@ -922,6 +922,12 @@ def target_lines(rows: list[dict], mission: str, experiment: str) -> list[str]:
                        + verdict(defined[best], interval, P3_TARGET, ceiling, "neighbourhoods", unit="%")
                        + ("; not even the IS-visible oracle reaches it: the targets importance sampling cannot see "
                           "hold too many of the bests" if visible < P3_TARGET else "") + ".")
+        if defined and not ways["dwis"] >= P3_TARGET:
+            out.append(f"- Why the D_WIS family falls short of the IS-visible oracle: D_WIS's predicted gains follow "
+                       f"how far a change moves its weights, not what the change does (the time confound of its "
+                       f"weights; [docs/estimators.md](../../estimators.md), "
+                       f"\"Why: the time confound of D_WIS's weights\", and "
+                       f"`benchmarks/results/dwis_time_confound_{mission}.txt`).")
     low, high = COVERAGE_TARGET
     groups = ([g for g in FAMILIES if any(calibration_group(r) == g for r in rows)] if experiment == "local-search"
               else kinds_of(rows))
