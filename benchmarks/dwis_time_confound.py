@@ -19,7 +19,7 @@ replicates this script measures, from the stored traces (no simulation):
     .venv/bin/python benchmarks/dwis_time_confound.py --replicates 0  # the first only
 
 Writes benchmarks/results/dwis_time_confound_<mission>.txt, and its per-target values beside it (.csv). The base
-runs come from each report's run directory (`search_rule_p_k.runs_dir`); a missing run is an error
+runs come from each report's run directory (`dwis_variants.run_dir`); a missing run is an error
 (re-simulate it with the report's command).
 """
 
@@ -28,7 +28,6 @@ from __future__ import annotations
 import argparse
 import csv
 import datetime
-import json
 import sys
 import time
 from pathlib import Path
@@ -39,15 +38,13 @@ from scipy.stats import spearmanr
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from benchmarks import dwis_variants as dv  # noqa: E402
 from benchmarks import p_k_replicates as pr  # noqa: E402
-from benchmarks import search_rule_p_k as srp  # noqa: E402
 from benchmarks import thesis_experiments as te  # noqa: E402
 from estimators import Neighbourhood  # noqa: E402
 from estimators.seed import _dwis_records, _record_forward_weights, _record_log_weights  # noqa: E402
-from optimizer.search import RunStore  # noqa: E402
-from sim import derive_seeds  # noqa: E402
 from sim.errors import PfsmError  # noqa: E402
-from sim.fsm import Variant, parse_fsm  # noqa: E402
+from sim.fsm import parse_fsm  # noqa: E402
 
 GAMMA, WINDOW, MIN_RECORDS, MIN_PAIRS = 0.99, 100, 10, 4
 CSV_FIELDS = ("mission", "base", "target", "label", "base_mean", "measured_mean", "measured_se", "dwis_pred", "trend",
@@ -70,41 +67,25 @@ def time_shift(lw: np.ndarray, t: np.ndarray, starts: np.ndarray, sizes: np.ndar
 
 def base_rows(mission: str, replicate: int, report: Path, runs_root: Path) -> tuple[list[float], list[dict]]:
     """(every group's Spearman of g with t, one row per target with the shifts) over the report's bases."""
-    plan = json.loads((report / "plan.json").read_text())
-    cfg = plan["config"]
-    scale = te.Scale(**cfg["scale"])
-    store = RunStore(srp.runs_dir(runs_root, replicate, mission), mission, scale.steps, scale.robots)
-    m = te.Measurer(store, derive_seeds(cfg["seed"], scale.runs), None, None)
     results = te.read_csv(report / "results.csv")
     correlations, out = [], []
-    try:
-        for b in plan["bases"]:
-            m.ensure([b["fsm"]], True, f"base {b['name']} of {report.name}")
-            ts = [t for t in b["targets"] if t["kind"] == "neighbourhood"]
-            nb = Neighbourhood(parse_fsm(b["fsm"], max_states=None),
-                               [Variant(parse_fsm(t["fsm"], max_states=None), tuple(t["state_map"]), t["label"])
-                                for t in ts], m.traces(b["fsm"]))
-            rec = _dwis_records(nb, GAMMA, "swarm")
-            t, g, starts, sizes = rec["rec_t"].astype(np.float64), rec["g"], rec["starts"], rec["sizes"]
-            group = [(spearmanr(t[s:s + n], g[s:s + n])[0], n) for s, n in zip(starts, sizes, strict=True)
-                     if n >= MIN_RECORDS and np.ptp(g[s:s + n]) > 0]
-            correlations += [c for c, _ in group]
-            trend = float(np.average([c for c, _ in group], weights=[n for _, n in group])) if group else np.nan
-            cols = slice(0, len(ts))
-            full = time_shift(_record_log_weights(nb, rec, "automode", cols), t, starts, sizes)
-            windowed = time_shift(_record_forward_weights(nb, rec, "automode", cols, WINDOW, "drop", GAMMA)[0], t,
-                                  starts, sizes)
-            rows = {int(r["target"]): r for r in results if r["base"] == b["name"]}
-            out += [{**rows[j], "shift": full[j], "shift_window": windowed[j], "replicate": replicate,
-                     "trend": trend} for j in range(len(ts))]
-    finally:
-        store.close()
+    for b, traces in dv.stored_bases(mission, report, runs_root):
+        ts = [t for t in b["targets"] if t["kind"] == "neighbourhood"]
+        nb = Neighbourhood(parse_fsm(b["fsm"], max_states=None), te.plan_variants(ts), traces)
+        rec = _dwis_records(nb, GAMMA, "swarm")
+        t, g, starts, sizes = rec["rec_t"].astype(np.float64), rec["g"], rec["starts"], rec["sizes"]
+        group = [(spearmanr(t[s:s + n], g[s:s + n])[0], n) for s, n in zip(starts, sizes, strict=True)
+                 if n >= MIN_RECORDS and np.ptp(g[s:s + n]) > 0]
+        correlations += [c for c, _ in group]
+        trend = float(np.average([c for c, _ in group], weights=[n for _, n in group])) if group else np.nan
+        cols = slice(0, len(ts))
+        full = time_shift(_record_log_weights(nb, rec, "automode", cols), t, starts, sizes)
+        windowed = time_shift(_record_forward_weights(nb, rec, "automode", cols, WINDOW, "drop", GAMMA)[0], t,
+                              starts, sizes)
+        rows = {int(r["target"]): r for r in results if r["base"] == b["name"]}
+        out += [{**rows[j], "shift": full[j], "shift_window": windowed[j], "replicate": replicate,
+                 "trend": trend} for j in range(len(ts))]
     return correlations, out
-
-
-def seen_rows(rows: list[dict]) -> list[dict]:
-    """The targets D_WIS sees (`thesis_experiments.invisible_to_is` false)."""
-    return [r for r, hidden in zip(rows, te.invisible_to_is(rows), strict=True) if not hidden]
 
 
 def quartiles(x, digits: int = 0) -> str:
@@ -123,9 +104,9 @@ def spearman(x, y) -> float:
 
 
 def mission_lines(mission: str, correlations: list[float], rows: list[dict], T: int) -> list[str]:
-    seen = [r for r in seen_rows(rows) if np.isfinite(r["dwis_pred"])]
+    seen = [r for r in pr.seen_by_is(rows) if np.isfinite(r["dwis_pred"])]
     gain = [r["dwis_pred"] / r["base_mean"] - 1 for r in seen]
-    harmful = [r for r in seen if r["measured_mean"] < r["base_mean"] - pr.HARM_Z * r["measured_se"]]
+    harmful = pr.clearly_harmful(seen)
     false = [r for r in harmful if r["dwis_pred"] > r["base_mean"]]
     bases = {}
     for r, x in zip(seen, gain, strict=True):

@@ -87,7 +87,7 @@ from estimators._core import Neighbourhood  # noqa: E402
 from optimizer.search import RunStore  # noqa: E402
 from sim import derive_seeds  # noqa: E402
 from sim.errors import PfsmError  # noqa: E402
-from sim.fsm import Variant, parse_fsm  # noqa: E402
+from sim.fsm import parse_fsm  # noqa: E402
 
 #: name -> dwis's options; each fixed before it saw any data (the module's docstring says when)
 VARIANTS = {"dwis-w300": {"window": 300}, "dwis-credit": {"reward": "credit"}, "dwis-lower": {"impossible": "lower"},
@@ -108,29 +108,36 @@ def run_dir(runs_root: Path, seed: int, mission: str) -> Path:
     return runs_root / ("thesis" if seed == 0 else f"thesis-seed{seed}") / "full" / mission
 
 
+def stored_bases(mission: str, report: Path, runs_root: Path, pool: ProcessPoolExecutor | None = None):
+    """Each base of a report's plan with its traces, read from the report's run directory (`run_dir`): a
+    generator of (base, TraceSet). Missing base runs are re-simulated on `pool` (on the report's seeds: the
+    simulator is deterministic); without one they are an error."""
+    plan = json.loads((report / "plan.json").read_text())
+    seed, scale = plan["config"]["seed"], te.Scale(**plan["config"]["scale"])
+    store = RunStore(run_dir(runs_root, seed, mission), mission, scale.steps, scale.robots)
+    try:
+        seeds = derive_seeds(seed, scale.runs)
+        m = te.Measurer(store, seeds, pool) if pool is not None else te.Measurer(store, seeds, None, None)
+        m.ensure([b["fsm"] for b in plan["bases"]], True, f"{report.name} bases")
+        for b in plan["bases"]:
+            yield b, m.traces(b["fsm"])
+    finally:
+        store.close()
+
+
 def predictions(mission: str, report: Path, runs_root: Path, pool: ProcessPoolExecutor,
                 columns: dict[str, tuple[str, dict]], check: str = "dwis") -> list[dict]:
     """The report's rows, each with a <label>_pred for every label -> (estimator, options) of `columns`, and
     <check>_check_pred: `check` recomputed from the same traces, which must equal the committed <check>_pred."""
-    plan = json.loads((report / "plan.json").read_text())
-    seed, scale = plan["config"]["seed"], te.SCALES["full"]
-    store = RunStore(run_dir(runs_root, seed, mission), mission, scale.steps, scale.robots)
-    try:
-        m = te.Measurer(store, derive_seeds(seed, scale.runs), pool)
-        m.ensure([b["fsm"] for b in plan["bases"]], True, f"{report.name} bases")
-        rows = te.read_csv(report / "results.csv")
-        by_target = {(r["base"], r["kind"], r["target"]): r for r in rows}  # target: its index in its kind
-        for b in plan["bases"]:
-            base, traces = parse_fsm(b["fsm"], max_states=None), m.traces(b["fsm"])
-            for kind in dict.fromkeys(t["kind"] for t in b["targets"]):
-                ts = [t for t in b["targets"] if t["kind"] == kind]
-                nb = Neighbourhood(base, [Variant(parse_fsm(t["fsm"], max_states=None), tuple(t["state_map"]),
-                                                  t["label"]) for t in ts], traces)
-                for label, (name, options) in ((f"{check}_check", (check, {})), *columns.items()):
-                    for i, pred in enumerate(nb.estimate(name, **options)):
-                        by_target[(b["name"], kind, i)][f"{label}_pred"] = pred.value
-    finally:
-        store.close()
+    rows = te.read_csv(report / "results.csv")
+    by_target = {(r["base"], r["kind"], r["target"]): r for r in rows}  # target: its index in its kind
+    for b, traces in stored_bases(mission, report, runs_root, pool):
+        base = parse_fsm(b["fsm"], max_states=None)
+        for kind in dict.fromkeys(t["kind"] for t in b["targets"]):
+            nb = Neighbourhood(base, te.plan_variants([t for t in b["targets"] if t["kind"] == kind]), traces)
+            for label, (name, options) in ((f"{check}_check", (check, {})), *columns.items()):
+                for i, pred in enumerate(nb.estimate(name, **options)):
+                    by_target[(b["name"], kind, i)][f"{label}_pred"] = pred.value
     check_col, committed = f"{check}_check_pred", f"{check}_pred"
     gaps = [abs(r[check_col] - r[committed]) / max(abs(r[committed]), 1e-12) for r in rows
             if not (np.isnan(r[committed]) and np.isnan(r[check_col]))]

@@ -20,6 +20,7 @@ import argparse
 import datetime
 import math
 import sys
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -64,11 +65,12 @@ def p3(rows: list[dict]) -> list[dict[str, list[float]]]:
     return te.p_k_by_neighbourhood(rows, (K,))
 
 
-def shares(per: list[dict[str, list[float]]]) -> dict[str, tuple[float, tuple[float, float]]]:
-    """Every ranking's p_3 share of the way from random to perfect, and its 95% bootstrap interval over
-    neighbourhoods, from `p3`'s output."""
-    table = te.p_k_summary(per)  # its only k is K: way_to_perfect's k = 1 reads it
-    return {n: (te.way_to_perfect(table, n, 1), te.share_interval(per, n)) for n in te.RANKINGS}
+def shares(per: list[dict[str, list[float]]], names: Sequence[str] = te.RANKINGS,
+           ) -> dict[str, tuple[float, tuple[float, float]]]:
+    """Each ranking's (of `names`, all of which `per` holds, with random and perfect) p_3 share of the way
+    from random to perfect, and its 95% bootstrap interval over neighbourhoods, from `p3`'s output."""
+    table = te.p_k_summary(per, (*dict.fromkeys(("random", "perfect", *names)),))  # its only k is K
+    return {n: (te.way_to_perfect(table, n, 1), te.share_interval(per, n)) for n in names}
 
 
 def paired_difference(per: list[dict[str, list[float]]], a: str, b: str) -> tuple[float, tuple[float, float]]:
@@ -100,12 +102,20 @@ HARM_Z = 3  # a target is clearly harmful when its measured mean lies this many 
 SIGN_ESTIMATORS = ("dwis", "rdwis", "dawis", "pdis")  # the D_WIS family and plain per-decision IS
 
 
+def seen_by_is(rows: list[dict]) -> list[dict]:
+    """The rows whose targets importance sampling sees (`thesis_experiments.invisible_to_is` false)."""
+    return [r for r, hidden in zip(rows, te.invisible_to_is(rows), strict=True) if not hidden]
+
+
+def clearly_harmful(rows: list[dict]) -> list[dict]:
+    """The rows measured below their base's mean by more than HARM_Z of the target's standard errors."""
+    return [r for r in rows if r["measured_mean"] < r["base_mean"] - HARM_Z * r["measured_se"]]
+
+
 def false_gains(rows: list[dict], estimator: str) -> tuple[float, int]:
     """(share of the clearly harmful targets importance sampling sees that `estimator` predicts as gains, their
-    count): measured mean below the base's mean by more than HARM_Z of the target's standard errors, predicted
-    above the base's mean. A ranker's top k is where such errors land."""
-    seen = [r for r, hidden in zip(rows, te.invisible_to_is(rows), strict=True) if not hidden]
-    harmful = [r for r in seen if r["measured_mean"] < r["base_mean"] - HARM_Z * r["measured_se"]]
+    count): `clearly_harmful`, predicted above the base's mean. A ranker's top k is where such errors land."""
+    harmful = clearly_harmful(seen_by_is(rows))
     gains = sum(r[f"{estimator}_pred"] > r["base_mean"] for r in harmful)
     return (gains / len(harmful) if harmful else math.nan), len(harmful)
 

@@ -36,7 +36,6 @@ from __future__ import annotations
 import argparse
 import csv
 import datetime
-import json
 import sys
 from pathlib import Path
 
@@ -45,13 +44,13 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from benchmarks import dwis_variants as dv  # noqa: E402
 from benchmarks import p_k_replicates as pr  # noqa: E402
 from benchmarks import thesis_experiments as te  # noqa: E402
 from estimators.metrics import _random_top_k_weights  # noqa: E402
-from optimizer.search import RunStore, ranked_in_turns  # noqa: E402
-from sim import derive_seeds  # noqa: E402
+from optimizer.search import ranked_in_turns  # noqa: E402
 from sim.errors import PfsmError  # noqa: E402
-from sim.fsm import Variant, parse_fsm  # noqa: E402
+from sim.fsm import parse_fsm  # noqa: E402
 
 FIELDS = ("replicate", "base", "target", "delta", "p_improve", "lower", "upper", "flat")
 #: rule name -> the search's `--rank-by` keys (optimizer.search.RANK_BY), taken in turns when several
@@ -61,33 +60,17 @@ NEUTRAL = {"delta": 0.0, "p_improve": 0.5, "lower": 0.0, "upper": 0.0}  # a flat
 PRIMARY = "p-improve+spread"  # the search's default (optimizer.search.SearchConfig.rank_by)
 
 
-def runs_dir(runs_root: Path, replicate: int, mission: str) -> Path:
-    return runs_root / ("thesis" if replicate == 0 else f"thesis-seed{replicate}") / "full" / mission
-
-
 def improvement_rows(report: Path, replicate: int, mission: str, runs_root: Path) -> list[dict]:
     """One row per target of the report's plan: D_WIS's `Improvement` fields over its base's stored runs."""
     from estimators import improvement
 
-    plan = json.loads((report / "plan.json").read_text())
-    cfg = plan["config"]
-    scale = te.Scale(**cfg["scale"])
-    where = runs_dir(runs_root, replicate, mission)
-    store = RunStore(where, mission, scale.steps, scale.robots)
-    m = te.Measurer(store, derive_seeds(cfg["seed"], scale.runs), None, None)
     out = []
-    try:
-        for b in plan["bases"]:
-            m.ensure([b["fsm"]], True, f"base {b['name']} of {report.name} (stored under {where})")
-            ts = [t for t in b["targets"] if t["kind"] == "neighbourhood"]
-            variants = [Variant(parse_fsm(t["fsm"], max_states=None), tuple(t["state_map"]), t["label"])
-                        for t in ts]
-            imps = improvement("dwis", parse_fsm(b["fsm"], max_states=None), variants, m.traces(b["fsm"]))
-            out += [{"replicate": replicate, "base": b["name"], "target": j, "delta": x.delta,
-                     "p_improve": x.p_improve, "lower": x.lower, "upper": x.upper, "flat": int(x.flat)}
-                    for j, x in enumerate(imps)]
-    finally:
-        store.close()
+    for b, traces in dv.stored_bases(mission, report, runs_root):
+        variants = te.plan_variants([t for t in b["targets"] if t["kind"] == "neighbourhood"])
+        imps = improvement("dwis", parse_fsm(b["fsm"], max_states=None), variants, traces)
+        out += [{"replicate": replicate, "base": b["name"], "target": j, "delta": x.delta,
+                 "p_improve": x.p_improve, "lower": x.lower, "upper": x.upper, "flat": int(x.flat)}
+                for j, x in enumerate(imps)]
     return out
 
 
@@ -98,7 +81,7 @@ def csv_path(mission: str) -> Path:
 def compute(mission: str, runs_root: Path) -> Path:
     """Append every replicate not yet in the mission's CSV (each written whole, so a kill loses one at most)."""
     path = csv_path(mission)
-    done = {int(r["replicate"]) for r in read(path)} if path.exists() else set()
+    done = {int(r["replicate"]) for r in te.read_csv(path)} if path.exists() else set()
     for i, report in enumerate(pr.replicate_dirs(mission)):
         if i in done:
             continue
@@ -113,16 +96,11 @@ def compute(mission: str, runs_root: Path) -> Path:
     return path
 
 
-def read(path: Path) -> list[dict]:
-    with open(path, newline="") as fh:
-        return [{k: (v if k == "base" else float(v)) for k, v in r.items()} for r in csv.DictReader(fh)]
-
-
 def joined(mission: str) -> list[dict]:
     """The reports' rows (`p_k_replicates.load`), each with its target's improvement fields (a flat target's
     NEUTRAL) and its `flat` flag."""
     reports = pr.replicate_dirs(mission)
-    fields = {(int(r["replicate"]), r["base"], int(r["target"])): r for r in read(csv_path(mission))}
+    fields = {(int(r["replicate"]), r["base"], int(r["target"])): r for r in te.read_csv(csv_path(mission))}
     out = []
     for i, rows in enumerate(pr.load(reports)):
         for r in rows:
@@ -163,21 +141,13 @@ def p3_with_rules(rows: list[dict]) -> list[dict[str, list[float]]]:
     return per
 
 
-def rule_shares(per: list[dict], names) -> dict[str, tuple[float, tuple[float, float]]]:
-    out = {}
-    for n in names:
-        trios = np.array([[d[x][0] for x in ("random", "perfect", n)] for d in per])
-        out[n] = (te._share_of_means(trios), te.share_interval(per, n))
-    return out
-
-
 def report(mission: str) -> str:
     rows = joined(mission)
     names = ("dwis", *RULES)
     replicates = sorted({r["base"].rsplit("@", 1)[1] for r in rows}, key=int)
     per_rep = [p3_with_rules([r for r in rows if r["base"].endswith(f"@{i}")]) for i in replicates]
     pooled = p3_with_rules(rows)
-    each, total = [rule_shares(p, names) for p in per_rep], rule_shares(pooled, names)
+    each, total = [pr.shares(p, names) for p in per_rep], pr.shares(pooled, names)
     flat = int(sum(r["flat"] for r in rows))
     hidden = int(te.invisible_to_is(rows).sum())
     point_vs_dwis = np.mean([abs(d["point"][0] - d["dwis"][0]) < 1e-12 for d in pooled])

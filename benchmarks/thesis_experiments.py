@@ -319,7 +319,7 @@ def run_experiment(experiment: str, mission: str, scale: Scale, run_dir: Path, *
             ts = [t for t in b["targets"] if t["kind"] == kind]
             if not ts:
                 continue
-            variants = [Variant(parse_fsm(t["fsm"], max_states=None), tuple(t["state_map"]), t["label"]) for t in ts]
+            variants = plan_variants(ts)
             results.append(prediction_experiment(
                 base, mission, kind=kind, estimators=specs, runs=scale.runs, seed=seed, steps=scale.steps,
                 robots=scale.robots, targets=variants, base_traces=traces,
@@ -329,6 +329,11 @@ def run_experiment(experiment: str, mission: str, scale: Scale, run_dir: Path, *
                "wall_s": time.time() - started, "cpu_s": _cpu() - cpu0, "sim_wall_s": sim_wall,
                "simulated": sim.simulated, "estimate_wall_s": time.time() - started - sim_wall}
     return plan, results, session
+
+
+def plan_variants(targets: Sequence[dict]) -> list[Variant]:
+    """A plan's targets (its bases' "targets" entries) as the Variants the estimators take."""
+    return [Variant(parse_fsm(t["fsm"], max_states=None), tuple(t["state_map"]), t["label"]) for t in targets]
 
 
 def _cpu() -> float:
@@ -508,10 +513,11 @@ def p_k_table(rows: list[dict], ks: Sequence[int] = (1, 2, 3, 4)) -> dict[str, l
     return p_k_summary(p_k_by_neighbourhood(rows, ks))
 
 
-def p_k_summary(per: list[dict[str, list[float]]]) -> dict[str, list[tuple[float, float, int]]]:
-    """`p_k_table` of `p_k_by_neighbourhood`'s output (its ks, in its order)."""
+def p_k_summary(per: list[dict[str, list[float]]], names: Sequence[str] = RANKINGS,
+                ) -> dict[str, list[tuple[float, float, int]]]:
+    """`p_k_table` of `p_k_by_neighbourhood`'s output (its ks, in its order), for the rankings `names`."""
     ks = len(per[0]["random"]) if per else 0
-    return {n: [_mean_se([d[n][i] for d in per if not math.isnan(d[n][i])]) for i in range(ks)] for n in RANKINGS}
+    return {n: [_mean_se([d[n][i] for d in per if not math.isnan(d[n][i])]) for i in range(ks)] for n in names}
 
 
 def way_to_perfect(table: dict[str, list[tuple[float, float, int]]], estimator: str, k: int = 3) -> float:
