@@ -133,7 +133,7 @@ def score_predictions(measured: Sequence[float], base_mean: float, name: str, pr
 def prediction_experiment(
     base: FSM, mission: str, *, kind: str = "params-mild", count: int = 20,
     estimators: Sequence[EstimatorSpec] = ("dwis",), options: dict[str, dict] | None = None, runs: int = 30,
-    seed: int = 0, steps: int = 2500, robots: int = 20, executor: Executor | None = None,
+    seed: int = 0, steps: int | None = None, robots: int = 20, executor: Executor | None = None,
     targets: Sequence[Variant] | None = None, base_traces: TraceSet | None = None,
     target_scores: Sequence[Sequence[float]] | None = None,
 ) -> PredictionResult:

@@ -62,6 +62,7 @@ from optimizer.mutations import (
 from optimizer.racing import paired_worse_p, race_stages
 from sim.errors import PfsmError
 from sim.fsm import FSM, Variant, emit_fsm, parse_fsm, state_index_map
+from sim.missions import get_mission
 from sim.trace import Trace, TraceSet
 
 LOG_VERSION = 2
@@ -137,7 +138,7 @@ class SearchConfig:
     #: (off by default while benchmarks/search_efficiency.py compares it)
     drop_copies: bool = False
     seed: int = 0
-    steps: int = 2500
+    steps: int | None = None  # None: the mission's default_steps (set when the config is made)
     robots: int = 20
     #: the operator mix (optimizer.mutations.MIXES); "cued" draws new states entered on an occasional cue of
     #: their source: from elite 947 it lifted the median test score from 40.3 to 49.9 (benchmarks/search_efficiency.py)
@@ -155,6 +156,9 @@ class SearchConfig:
     test_runs: int = 30  # fresh seeds for the final score of the start and the best FSM (0: none)
 
     def __post_init__(self) -> None:
+        mission = get_mission(self.mission)  # an unknown or broken mission fails here, in one line
+        if self.steps is None:
+            object.__setattr__(self, "steps", mission.default_steps)
         for name in ("budget", "top_k", "neighbours", "runs", "steps", "robots", "max_states", "population",
                      "restart_designs"):
             if getattr(self, name) < 1:

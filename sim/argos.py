@@ -3,7 +3,7 @@
 `argos_experiment(mission, ...)` returns the XML text of an experiment that `automode_main -c FILE
 --fsm-config ...` (ARGoS3-AutoMoDe) runs with the demiurge loop functions of that mission. Every
 number of the world comes from pfsm itself: the walls, the light and the placement radius from
-`sim.missions.get_mission(name).arena` and `sim.engine`, the length from `sim.engine.DEFAULT_STEPS`
+`sim.missions.get_mission(name).arena` and `sim.engine`, the length from the mission's `default_steps`
 and `sim.physics.CONTROL_STEP`, the noise and range-and-bearing settings from `sim.sensors` and
 `sim.engine` (automode-semantics.md section 3). The floor colours and the score are not written
 here: as in every demiurge scenario, the loop functions paint the floor (`<floor
@@ -27,10 +27,11 @@ What the file follows, and from where (public repositories, read for this module
   `wall_left`, `wall_right` equal to pfsm's, so they are not written again by default);
   `src/CoreLoopFunctions.cpp` (`MoveRobots()`: the robots are declared in the XML and moved at
   `Init()`/`Reset()` to `GetRandomPosition()`, the a <= b disc rule of radius `dist_radius`, with
-  a uniform heading, redrawn up to 100 times on a collision). Robots are therefore not placed by a
-  `<distribute>` block: their poses in the file are placeholders, set on a ring outside the arena
-  so that they never block the placement (pfsm redraws only on collisions with robots already
-  placed and with walls, which is then exactly what ARGoS does).
+  a uniform heading, redrawn up to 1000 times on a collision). Robots are therefore not placed by a
+  `<distribute>` block: their poses in the file are placeholders. They are demiurge's, robot 1 at
+  (0, -0.4) and the others stacked at (0.4, -0.6): ARGoS rejects a draw that collides with a robot
+  still waiting there, so only the same placeholders give the same per-seed scores as demiurge's
+  scenario files (docs/missions.md). A mission whose walls cover them gets a ring outside the arena.
 - ARGoS3-AutoMoDe (KenN7/argos3-AutoMoDe, p-baldini/ARGoS3-AutoMoDe): `src/core/AutoMoDeController.cpp`
   (the controller `automode_controller`; the robot id is `atoi(GetId().substr(5, 6))` and goes out
   as one byte of the RaB message, so the names are `epuck` + a zero-padded id 1..255 + `_` + the
@@ -46,8 +47,10 @@ What the file follows, and from where (public repositories, read for this module
   `length * ticks_per_second` ticks; `random_seed="0"` means a seed taken from the clock.
   `orientation="Z,Y,X"` is in degrees (yaw first).
 
-Where the references and pfsm differ (rounded wall positions such as .615, lights of older example
-files), pfsm's mission definition is written: it is what pfsm was matched against.
+The 12 walls of the dodecagon are written as demiurge's files write them, with the positions rounded
+to the millimetre (.615, 1.066): ARGoS then builds the same arena, bit for bit, and the same seed
+gives the same run. Other walls are written from pfsm's definition. Where the references and pfsm
+differ in anything else (lights of older example files), pfsm's mission definition is written.
 """
 
 from __future__ import annotations
@@ -55,13 +58,12 @@ from __future__ import annotations
 import math
 import xml.etree.ElementTree as ET
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass
 
-from sim.engine import DEFAULT_ROBOTS, DEFAULT_STEPS, MAX_ROBOTS, PLACEMENT_RADIUS, WHEEL_NOISE
+from sim.engine import DEFAULT_ROBOTS, MAX_ROBOTS, PLACEMENT_RADIUS, WHEEL_NOISE
 from sim.errors import MissionError
 from sim.fsm import FSM, emit_fsm, parse_fsm
 from sim.missions import Mission, get_mission
-from sim.missions.base import Light, Wall
+from sim.missions.base import Light, LoopFunctions, Wall, dodecagon_walls
 from sim.physics import CONTROL_STEP, SUBSTEPS
 from sim.sensors import NOISE, RAB_LOSS, RAB_RANGE, ROBOT_RADIUS
 
@@ -84,23 +86,24 @@ RAB_DATA_SIZE = 4  # bytes of an AutoMoDe RaB message (InitializeActuation fills
 # intensity 0 (it adds nothing to any reading), placed as in demiurge's aggregation scenarios.
 NO_LIGHT = Light((0.0, -ARGOS_ARENA_SIZE[1] / 2, 0.4), 0.0)
 
+#: the dodecagon as demiurge's scenario files write it (e.g. scenarios/vanilla/FSM/foraging.argos): the box
+#: centre as text, the yaw in degrees, in their order
+DEMIURGE_DODECAGON: tuple[tuple[str, str, float], ...] = (
+    ("-1.231", "0", 0.0), ("1.231", "0", 0.0), ("0", "1.231", 90.0), ("0", "-1.231", 90.0),
+    ("-.615", "-1.066", 60.0), ("-1.066", "-.615", 30.0), (".615", "1.066", 60.0), ("1.066", ".615", 30.0),
+    ("-.615", "1.066", -60.0), ("-1.066", ".615", -30.0), (".615", "-1.066", -60.0), ("1.066", "-.615", -30.0),
+)
+#: demiurge's placeholder poses: robot 1 here, every other robot stacked at the second point
+DEMIURGE_PLACEHOLDERS = ((0.0, -0.4), (0.4, -0.6))
 
-@dataclass(frozen=True)
-class LoopFunctions:
-    """The demiurge loop functions of a mission: `label` as registered, `library` relative to the
-    build's `loop-functions` folder, and whether they add the mission's non-boundary walls themselves."""
 
-    label: str
-    library: str
-    builds_interior_walls: bool = False
-
-
-LOOP_FUNCTIONS: dict[str, LoopFunctions] = {
-    "aggregation": LoopFunctions("aggregation_loop_functions", "vanilla/libaggregation_loopfunc.so"),
-    "foraging": LoopFunctions("foraging_loop_functions", "vanilla/libforaging_loopfunc.so"),
-    "shelter": LoopFunctions("chocolate_sca_loop_functions", "chocolate/SCA/libchocolate_sca_loopfunc.so",
-                             builds_interior_walls=True),
-}
+def loop_functions(mission: str | Mission) -> LoopFunctions:
+    """The ARGoS loop functions of a mission; MissionError when it declares none."""
+    mission = get_mission(mission)
+    if mission.loop_functions is None:
+        raise MissionError(f"mission {mission.name!r} names no ARGoS loop functions (Mission.loop_functions), "
+                           f"so it cannot be exported")
+    return mission.loop_functions
 
 
 def ticks_per_second() -> int:
@@ -153,6 +156,45 @@ def _sub(parent: ET.Element, tag: str, **attributes: str) -> ET.Element:
     return ET.SubElement(parent, tag, attributes)
 
 
+def _boxes(walls: Sequence[Wall]) -> list[tuple[str, str, float]]:
+    """(position, size, yaw) of each wall's `<box>`: demiurge's text for the dodecagon, pfsm's numbers otherwise."""
+    boundary = [w for w in walls if w.boundary]
+    rest = [w for w in walls if not w.boundary]
+    if boundary == list(dodecagon_walls()):
+        size = "0.01,.66,0.08"  # demiurge's text
+        boxes = [(f"{x},{y},0", size, yaw) for x, y, yaw in DEMIURGE_DODECAGON]
+    else:
+        rest = list(walls)
+        boxes = []
+    for wall in rest:
+        position, size3, yaw = wall_box(wall)
+        boxes.append((_vec(position), _vec(size3), yaw))
+    return boxes
+
+
+def placeholders(walls: Sequence[Wall], robots: int) -> list[tuple[float, float]]:
+    """Where the e-pucks wait to be placed: demiurge's two points when no wall covers them, else a ring
+    outside the arena (which never blocks a draw)."""
+    first, rest = DEMIURGE_PLACEHOLDERS
+    clear = all(_clear_of(p, walls) for p in (first, rest))
+    if clear:
+        return [first] + [rest] * (robots - 1)
+    ring = _placeholder_ring(walls, robots)
+    return [(ring * math.cos(2.0 * math.pi * i / robots), ring * math.sin(2.0 * math.pi * i / robots))
+            for i in range(robots)]
+
+
+def _clear_of(point: tuple[float, float], walls: Sequence[Wall]) -> bool:
+    """Whether a robot at `point` touches no wall (its disc is apart from each wall's rectangle)."""
+    for wall in walls:
+        c, s = math.cos(wall.angle), math.sin(wall.angle)
+        dx, dy = point[0] - wall.center[0], point[1] - wall.center[1]
+        u, v = abs(c * dx + s * dy) - wall.length / 2, abs(-s * dx + c * dy) - wall.thickness / 2
+        if math.hypot(max(u, 0.0), max(v, 0.0)) < ROBOT_RADIUS:
+            return False
+    return True
+
+
 def _placeholder_ring(walls: Sequence[Wall], robots: int) -> float:
     """Radius of the ring, outside every wall and inside the ARGoS space, where the e-pucks wait to be placed."""
     gap = 3.0 * ROBOT_RADIUS  # centre-to-centre spacing along the ring, and clearance from the walls
@@ -178,7 +220,7 @@ def argos_experiment(
     controller_library: str = DEFAULT_CONTROLLER_LIBRARY,
     all_walls: bool = False,
 ) -> str:
-    """The `.argos` XML of `mission` for AutoMoDe: `steps` control steps (default `DEFAULT_STEPS`),
+    """The `.argos` XML of `mission` for AutoMoDe: `steps` control steps (default the mission's own),
     `robots` e-pucks (default `DEFAULT_ROBOTS`), ARGoS `random_seed` `seed` (0: from the clock).
 
     `loop_functions_dir` is the `loop-functions` folder of an experiments-loop-functions build and
@@ -188,7 +230,7 @@ def argos_experiment(
     (for loop functions that do not). Bad input raises `MissionError`.
     """
     mission = get_mission(mission)
-    steps = DEFAULT_STEPS if steps is None else steps
+    steps = mission.default_steps if steps is None else steps
     robots = DEFAULT_ROBOTS if robots is None else robots
     _check_range("steps", steps, 1, MAX_STEPS)
     _check_range("robots", robots, 1, MAX_ARGOS_ROBOTS)
@@ -196,11 +238,7 @@ def argos_experiment(
     for option, path in (("loop_functions_dir", loop_functions_dir), ("controller_library", controller_library)):
         if not isinstance(path, str) or not path.strip():
             raise MissionError(f"{option} must be a non-empty path")
-    try:
-        loop = LOOP_FUNCTIONS[mission.name]
-    except KeyError:
-        raise MissionError(f"no ARGoS loop functions known for mission {mission.name!r}; known: "
-                           f"{', '.join(sorted(LOOP_FUNCTIONS))}") from None
+    loop = loop_functions(mission)
     arena = mission.arena
     ticks = ticks_per_second()
     length = steps / ticks  # repr of steps / ticks times ticks truncates back to steps (checked in the tests)
@@ -252,21 +290,18 @@ def argos_experiment(
          intensity=_num(light.intensity), medium="leds")
     built = loop.builds_interior_walls and not all_walls
     written = [w for w in arena.walls if w.boundary or not built]
-    for k, wall in enumerate(written, 1):
-        position, size, yaw = wall_box(wall)
-        box = _sub(space, "box", id=f"wall_{k}", size=_vec(size), movable="false")
-        _sub(box, "body", position=_vec(position), orientation=_vec((yaw, 0.0, 0.0)))
+    for k, (position, size, yaw) in enumerate(_boxes(written), 1):
+        box = _sub(space, "box", id=f"wall_{k}", size=size, movable="false")
+        _sub(box, "body", position=position, orientation=_vec((yaw, 0.0, 0.0)))
     skipped = len(arena.walls) - len(written)
     if skipped:
         _comment(space, f"the other {skipped} walls of the mission are built by {loop.label} in Init(); "
                         f"pfsm export argos writes them here too with its all-walls option")
     _comment(space, f"placeholder poses: {loop.label} moves every e-puck into the disc of radius "
                     f"{_num(PLACEMENT_RADIUS)} m at the start of the run")
-    ring = _placeholder_ring(arena.walls, robots)
-    for i, name in enumerate(robot_names(robots)):
-        phi = 2.0 * math.pi * i / robots
+    for name, (x, y) in zip(robot_names(robots), placeholders(arena.walls, robots), strict=True):
         epuck = _sub(space, "e-puck", id=name)
-        _sub(epuck, "body", position=_vec((ring * math.cos(phi), ring * math.sin(phi), 0.0)), orientation="0,0,0")
+        _sub(epuck, "body", position=_vec((x, y, 0.0)), orientation="0,0,0")
         _sub(epuck, "controller", config=CONTROLLER_ID)
 
     # Physics and media

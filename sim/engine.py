@@ -24,7 +24,7 @@ from sim.missions.base import Arena, Disc
 from sim.physics import PhysicsWorld
 from sim.trace import Trace
 
-DEFAULT_STEPS = 2500
+DEFAULT_STEPS = 2500  # Vanilla's 250 s; a mission may set its own (`Mission.default_steps`)
 DEFAULT_ROBOTS = 20
 MAX_ROBOTS = 256  # neighbour counts are stored as uint8
 WHEEL_NOISE = 0.05  # each wheel speed is multiplied by (1 + N(0, 0.05)) every tick
@@ -226,15 +226,17 @@ class Simulation:
         return RunResult(score=score, objective=objective, reward=reward, credit=credit_rt, trace=trace)
 
 
-def simulate(fsm: FSM | str, mission: str | Mission, seed: int, *, steps: int = DEFAULT_STEPS,
+def simulate(fsm: FSM | str, mission: str | Mission, seed: int, *, steps: int | None = None,
              robots: int = DEFAULT_ROBOTS, record_poses: bool = False) -> RunResult:
-    """Simulate one run of `fsm` in `mission` (all randomness from `np.random.default_rng(seed)`).
+    """Simulate one run of `fsm` in `mission` (all randomness from `np.random.default_rng(seed)`), of
+    `steps` control steps (default: the mission's `default_steps`).
 
     Raises FSMError for bad FSM text and MissionError for an unknown mission or bad options.
     """
     sim = Simulation(fsm, mission, np.random.default_rng(seed), robots=robots)
     try:
-        return sim.run(steps, record_poses=record_poses, seed=int(seed))
+        return sim.run(sim.mission.default_steps if steps is None else steps, record_poses=record_poses,
+                       seed=int(seed))
     finally:
         sim.world.close()
 

@@ -1,6 +1,6 @@
 """Running many simulations: picklable jobs and an executor seam (serial, process pool, or Dask's).
 
-A job is plain data (FSM text, mission name, seed, steps, robots): never a pymunk space. Results
+A job is plain data (FSM text, mission key, seed, steps, robots): never a pymunk space. Results
 come back in the order of the seeds, and a run depends only on its job, so serial and parallel
 execution give identical TraceSets.
 """
@@ -17,7 +17,7 @@ import numpy as np
 from sim.engine import DEFAULT_ROBOTS, DEFAULT_STEPS, canonical_fsm, simulate
 from sim.errors import MissionError
 from sim.fsm import FSM
-from sim.missions import get_mission
+from sim.missions import Mission, get_mission, mission_key
 from sim.trace import Trace, TraceSet
 
 _T = TypeVar("_T")
@@ -52,7 +52,7 @@ def score_job(job: SimJob) -> float:
     return float(simulate(job.fsm, job.mission, job.seed, steps=job.steps, robots=job.robots).score)
 
 
-def run_many(fsm: FSM | str, mission: str, seeds: Sequence[int], *, steps: int = DEFAULT_STEPS,
+def run_many(fsm: FSM | str, mission: str | Mission, seeds: Sequence[int], *, steps: int | None = None,
              robots: int = DEFAULT_ROBOTS, executor: Executor | None = None, workers: int = 1,
              progress: Callable[[int], None] | None = None) -> TraceSet:
     """Run `fsm` in `mission` once per seed and stack the traces (ordered as `seeds`).
@@ -62,14 +62,15 @@ def run_many(fsm: FSM | str, mission: str, seeds: Sequence[int], *, steps: int =
     given, is called with the number of runs finished so far after each run.
     """
     text = canonical_fsm(fsm)
-    name = get_mission(mission).name
+    name = mission_key(mission)
+    steps = get_mission(mission).default_steps if steps is None else steps
     jobs = _jobs([text], name, seeds, steps, robots, workers)
     traces = _execute(run_job, jobs, executor, workers, progress)
     meta = {"steps": steps, "robots": robots, "simulator": "pfsm-pymunk"}
     return TraceSet.from_traces(text, name, traces, meta=meta)
 
 
-def score_many(fsms: Sequence[FSM | str], mission: str, seeds: Sequence[int], *, steps: int = DEFAULT_STEPS,
+def score_many(fsms: Sequence[FSM | str], mission: str | Mission, seeds: Sequence[int], *, steps: int | None = None,
                robots: int = DEFAULT_ROBOTS, executor: Executor | None = None, workers: int = 1,
                progress: Callable[[int], None] | None = None) -> np.ndarray:
     """Scores of every FSM on the same seeds, `(len(fsms), len(seeds))`: all runs share one executor.
@@ -77,7 +78,8 @@ def score_many(fsms: Sequence[FSM | str], mission: str, seeds: Sequence[int], *,
     Only scores come back, so a file of hundreds of FSMs needs no memory for traces.
     """
     texts = [canonical_fsm(f) for f in fsms]
-    jobs = _jobs(texts, get_mission(mission).name, seeds, steps, robots, workers)
+    steps = get_mission(mission).default_steps if steps is None else steps
+    jobs = _jobs(texts, mission_key(mission), seeds, steps, robots, workers)
     scores = _execute(score_job, jobs, executor, workers, progress)
     return np.array(scores, dtype=np.float64).reshape(len(texts), len(seeds))
 

@@ -47,14 +47,15 @@ def box_corners(box: ET.Element) -> tuple[np.ndarray, float]:
     return np.array([(x + c * u - s * v, y + s * u + c * v) for u, v in local]), sz
 
 
-def same_rectangles(boxes: list[ET.Element], walls) -> None:
-    """Every box is one wall (same four corners, in any order, and same height), one to one."""
+def same_rectangles(boxes: list[ET.Element], walls, tolerance: float = 1e-6) -> None:
+    """Every box is one wall (same four corners within `tolerance`, in any order, and same height), one to one."""
     assert len(boxes) == len(walls)
     remaining = list(walls)
     for box in boxes:
         corners, height = box_corners(box)
-        key = sorted(map(tuple, np.round(corners, 6)))
-        match = [w for w in remaining if sorted(map(tuple, np.round(np.array(w.corners()), 6))) == key]
+        key = np.array(sorted(map(tuple, corners)))
+        match = [w for w in remaining
+                 if np.abs(np.array(sorted(map(tuple, np.array(w.corners())))) - key).max() <= tolerance]
         assert len(match) == 1, f"box {box.get('id')} matches no wall"
         assert height == pytest.approx(match[0].height)
         remaining.remove(match[0])
@@ -66,18 +67,20 @@ def test_walls_are_the_missions(name):
     text = A.argos_experiment(name)
     boxes = parse(text).find("arena").findall("box")
     boundary = [w for w in arena.walls if w.boundary]
-    if A.LOOP_FUNCTIONS[name].builds_interior_walls:  # the shelter: its loop functions add the other 3
-        same_rectangles(boxes, boundary)
+    mm = 1e-3  # demiurge's dodecagon is written to the millimetre (.615, 1.066)
+    if A.loop_functions(name).builds_interior_walls:  # the shelter: its loop functions add the other 3
+        same_rectangles(boxes, boundary, mm)
         assert len(arena.walls) - len(boundary) == 3
         assert "3 walls of the mission are built by chocolate_sca_loop_functions" in text
     else:
-        same_rectangles(boxes, arena.walls)
-    same_rectangles(parse(A.argos_experiment(name, all_walls=True)).find("arena").findall("box"), arena.walls)
+        same_rectangles(boxes, arena.walls, mm)
+    same_rectangles(parse(A.argos_experiment(name, all_walls=True)).find("arena").findall("box"), arena.walls, mm)
     assert len({b.get("id") for b in boxes}) == len(boxes)
 
 
 def test_dodecagon_in_demiurges_convention():
-    """As demiurge's files: size (0.01, 0.66, 0.08), the yaw is the direction of the wall's normal (mod 180)."""
+    """As demiurge's files: size (0.01, 0.66, 0.08), the yaw is the direction of the wall's normal (mod 180, to
+    the 0.02 degrees that the millimetre-rounded centres allow)."""
     root = parse(A.argos_experiment("foraging"))
     for box in root.find("arena").findall("box"):
         thickness, length, height = floats(box.get("size"))
@@ -85,8 +88,8 @@ def test_dodecagon_in_demiurges_convention():
         x, y, _ = floats(box.find("body").get("position"))
         yaw = floats(box.find("body").get("orientation"))[0]
         assert -90 < yaw <= 90
-        assert (yaw - math.degrees(math.atan2(y, x))) % 180 == pytest.approx(0, abs=1e-6) or \
-            (yaw - math.degrees(math.atan2(y, x))) % 180 == pytest.approx(180, abs=1e-6)
+        assert (yaw - math.degrees(math.atan2(y, x))) % 180 == pytest.approx(0, abs=0.05) or \
+            (yaw - math.degrees(math.atan2(y, x))) % 180 == pytest.approx(180, abs=0.05)
 
 
 @pytest.mark.parametrize("name", mission_names())
@@ -126,14 +129,40 @@ def test_robot_ids_decode_to_1_to_n(robots):
     params = root.find("loop_functions").find("params")
     assert int(params.get("number_robots")) == robots
     assert float(params.get("dist_radius")) == PLACEMENT_RADIUS
-    # the placeholders are apart from each other and outside every wall: they never block the placement
     xy = np.array([floats(e.find("body").get("position"))[:2] for e in epucks])
-    if robots > 1:
-        gaps = np.hypot(*(xy[:, None, :] - xy[None, :, :]).transpose(2, 0, 1))
-        assert gaps[~np.eye(robots, dtype=bool)].min() > 2 * ROBOT_RADIUS
-    walls = get_mission("aggregation").arena.walls
+    assert xy.tolist() == [[0.0, -0.4]] + [[0.4, -0.6]] * (robots - 1)  # demiurge's placeholders
+
+
+# demiurge's scenario files, e.g. experiments-loop-functions scenarios/vanilla/FSM/foraging.argos, copied verbatim
+DEMIURGE_WALLS = """
+-1.231,0,0 0,0,0|1.231,0,0 0,0,0|0,1.231,0 90,0,0|0,-1.231,0 90,0,0|-.615,-1.066,0 60,0,0|-1.066,-.615,0 30,0,0|
+.615,1.066,0 60,0,0|1.066,.615,0 30,0,0|-.615,1.066,0 -60,0,0|-1.066,.615,0 -30,0,0|.615,-1.066,0 -60,0,0|
+1.066,-.615,0 -30,0,0"""
+
+
+@pytest.mark.parametrize("name", mission_names())
+def test_walls_and_poses_are_demiurges(name):
+    """As demiurge writes them, so ARGoS builds the same world and a seed gives demiurge's score: the 12 walls'
+    text (size, position, yaw, in order) and the placeholders (robot 1 at (0, -0.4), the rest at (0.4, -0.6))."""
+    space = parse(A.argos_experiment(name)).find("arena")
+    boxes = space.findall("box")[:12]
+    assert [b.get("size") for b in boxes] == ["0.01,.66,0.08"] * 12
+    written = [f"{b.find('body').get('position')} {b.find('body').get('orientation')}" for b in boxes]
+    assert written == [w.strip() for w in DEMIURGE_WALLS.replace("\n", "").split("|")]
+    poses = [(e.find("body").get("position"), e.find("body").get("orientation")) for e in space.findall("e-puck")]
+    assert poses == [("0,-0.4,0", "0,0,0")] + [("0.4,-0.6,0", "0,0,0")] * 19
+
+
+def test_placeholders_move_off_a_wall():
+    """A mission whose wall covers demiurge's placeholder points gets a ring outside every wall instead."""
+    from sim.missions.base import Wall, box_wall, dodecagon_walls
+
+    walls = dodecagon_walls() + (box_wall(0.3, 0.5, -0.7, -0.5, 0.1),)
+    points = A.placeholders(walls, 20)
     reach = max(math.hypot(x, y) for w in walls for x, y in w.corners())
-    assert np.hypot(xy[:, 0], xy[:, 1]).min() - ROBOT_RADIUS > reach
+    assert min(math.hypot(x, y) for x, y in points) - ROBOT_RADIUS > reach
+    assert A.placeholders(dodecagon_walls(), 3) == [(0.0, -0.4), (0.4, -0.6), (0.4, -0.6)]
+    assert isinstance(walls[-1], Wall)
 
 
 def test_the_demiurge_name_rule():
@@ -161,11 +190,14 @@ def test_sensors_actuators_and_loop_functions(name):
                                     controller_library="/opt/am/libautomode.so"))
     assert root.find("framework").find("experiment").get("random_seed") == "7"
     loop = root.find("loop_functions")
-    assert loop.get("label") == A.LOOP_FUNCTIONS[name].label
-    assert loop.get("library") == "/opt/elf/build/loop-functions/" + A.LOOP_FUNCTIONS[name].library
-    assert {n: lf.label for n, lf in A.LOOP_FUNCTIONS.items()} == {
-        "aggregation": "aggregation_loop_functions", "foraging": "foraging_loop_functions",
-        "shelter": "chocolate_sca_loop_functions"}
+    assert loop.get("label") == A.loop_functions(name).label
+    assert loop.get("library") == "/opt/elf/build/loop-functions/" + A.loop_functions(name).library
+    assert {n: (A.loop_functions(n).label, A.loop_functions(n).library) for n in mission_names()} == {
+        "aggregation": ("aggregation_loop_functions", "vanilla/libaggregation_loopfunc.so"),
+        "foraging": ("foraging_loop_functions", "vanilla/libforaging_loopfunc.so"),
+        "shelter": ("chocolate_sca_loop_functions", "chocolate/SCA/libchocolate_sca_loopfunc.so"),
+        **{m: (f"chocolate_{m}_loop_functions", f"chocolate/{m.upper()}/libchocolate_{m}_loopfunc.so")
+           for m in ("aac", "cfa", "lcn", "spc")}}
     controller = root.find("controllers").find("automode_controller")
     assert controller.get("library") == "/opt/am/libautomode.so"
     actuators, sensors = controller.find("actuators"), controller.find("sensors")
@@ -201,7 +233,7 @@ def test_defaults():
 def test_bad_input(kwargs):
     with pytest.raises(MissionError):
         A.argos_experiment("foraging", **kwargs)
-    with pytest.raises(MissionError, match="aggregation, foraging, shelter"):
+    with pytest.raises(MissionError, match="aac, aggregation, cfa, foraging, lcn, shelter, spc"):
         A.argos_experiment("forage")
 
 

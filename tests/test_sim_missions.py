@@ -11,8 +11,8 @@ from sim.missions.base import BLACK, GRAY, WHITE
 
 
 def test_registry():
-    assert mission_names() == ["aggregation", "foraging", "shelter"]
-    with pytest.raises(MissionError, match="aggregation, foraging, shelter"):
+    assert mission_names() == ["aac", "aggregation", "cfa", "foraging", "lcn", "shelter", "spc"]
+    with pytest.raises(MissionError, match="aac, aggregation, cfa, foraging, lcn, shelter, spc"):
         get_mission("forage")
     for name in mission_names():
         assert get_mission(name).name == name

@@ -21,7 +21,7 @@ from sim.sensors import WallSet
 DATA = Path(__file__).parent / "data"
 FSMS = [line for name in ("chocolate_foraging_elites.txt", "chocolate_foraging_variants.txt")
         for line in (DATA / name).read_text().splitlines() if line.strip()]
-MISSIONS = ["aggregation", "foraging", "shelter"]
+MISSIONS = ["aggregation", "foraging", "shelter", "aac", "cfa", "lcn", "spc"]
 
 
 def check_trace(trace, fsm) -> None:

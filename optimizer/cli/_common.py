@@ -22,6 +22,13 @@ console = Console(width=_WIDTH)  # results (stdout)
 err_console = Console(stderr=True)  # progress, messages (stderr)
 
 
+#: the --mission help of every command (a test keeps it equal to sim.missions.mission_names(); importing that
+#: here would load numba for `pfsm --help`)
+MISSION_HELP = ("aac, aggregation, cfa, foraging, lcn, shelter, spc, or module:ClassName for a mission of your own "
+                "(docs/missions.md).")
+STEPS_HELP = "Control steps per run, 0.1 s each (default: the mission's, 1200 for aac, cfa, lcn and spc, else 2500)."
+
+
 def print_json(data: Any) -> None:
     """Machine output: plain JSON on stdout, no rich markup."""
     sys.stdout.write(json.dumps(data, indent=2) + "\n")

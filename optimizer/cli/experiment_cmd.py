@@ -9,7 +9,15 @@ from typing import Annotated
 import typer
 from rich.table import Table
 
-from optimizer.cli._common import console, err_console, make_executor, print_json, read_fsm_file
+from optimizer.cli._common import (
+    MISSION_HELP,
+    STEPS_HELP,
+    console,
+    err_console,
+    make_executor,
+    print_json,
+    read_fsm_file,
+)
 from optimizer.experiments import TARGET_KINDS, PredictionResult, prediction_experiment
 from sim.errors import PfsmError
 from sim.fsm import FSM, parse_fsm
@@ -47,7 +55,7 @@ def _show(result: PredictionResult) -> None:
 
 
 def _run(kind: str, mission: str, base: str | None, base_file: Path | None, line: int, count: int,
-         estimator: list[str], runs: int, seed: int, steps: int, robots: int, workers: int, scheduler: str | None,
+         estimator: list[str], runs: int, seed: int, steps: int | None, robots: int, workers: int, scheduler: str | None,
          as_json: bool) -> None:
     fsm = read_base(base, base_file, line)
     count = fsm.n_states if kind == "removal" else count
@@ -65,10 +73,10 @@ _Base = Annotated[str | None, typer.Option(help="Base FSM (AutoMoDe string).")]
 _BaseFile = Annotated[Path | None, typer.Option(help="File of FSMs, one per line (see --line).")]
 _Line = Annotated[int, typer.Option(help="Which line of --base-file (1-based).")]
 _Est = Annotated[list[str], typer.Option("--estimator", "-e", help="Estimator(s) to judge; repeat the option.")]
-_Mission = Annotated[str, typer.Option(help="Mission name.")]
+_Mission = Annotated[str, typer.Option("--mission", "-m", help=MISSION_HELP)]
 _Runs = Annotated[int, typer.Option(help="Runs per FSM (same seeds for all).")]
 _Seed = Annotated[int, typer.Option(help="Master seed.")]
-_Steps = Annotated[int, typer.Option(help="Control steps per run.")]
+_Steps = Annotated[int | None, typer.Option(help=STEPS_HELP, show_default=False)]
 _Robots = Annotated[int, typer.Option(help="Robots per run.")]
 _Workers = Annotated[int, typer.Option("--workers", "-j", help="Local worker processes.")]
 _Scheduler = Annotated[str | None, typer.Option(help="Dask scheduler address.")]
@@ -80,7 +88,7 @@ def prediction(
     kind: Annotated[str, typer.Option(help=f"Targets: {', '.join(TARGET_KINDS)}.")] = "params-mild",
     targets: Annotated[int, typer.Option(help="Number of targets (removal: every state).")] = 20,
     estimator: _Est = ["dwis"],  # noqa: B006 (typer needs a list default)
-    runs: _Runs = 30, seed: _Seed = 0, steps: _Steps = 2500, robots: _Robots = 20, workers: _Workers = 1,
+    runs: _Runs = 30, seed: _Seed = 0, steps: _Steps = None, robots: _Robots = 20, workers: _Workers = 1,
     scheduler: _Scheduler = None, as_json: _Json = False,
 ) -> None:
     """Prediction quality: NSE, Pearson, Spearman of each estimator on targets of one kind."""
@@ -94,7 +102,7 @@ def local_search(
     mission: _Mission = "foraging", base: _Base = None, base_file: _BaseFile = None, line: _Line = 1,
     neighbours: Annotated[int, typer.Option(help="Neighbourhood size.")] = 30,
     estimator: _Est = ["dwis"],  # noqa: B006
-    runs: _Runs = 30, seed: _Seed = 0, steps: _Steps = 2500, robots: _Robots = 20, workers: _Workers = 1,
+    runs: _Runs = 30, seed: _Seed = 0, steps: _Steps = None, robots: _Robots = 20, workers: _Workers = 1,
     scheduler: _Scheduler = None, as_json: _Json = False,
 ) -> None:
     """The thesis's local-search protocol: p_k(N) of each estimator's ranking of a measured neighbourhood."""

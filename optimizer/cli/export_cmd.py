@@ -8,7 +8,7 @@ from typing import Annotated
 
 import typer
 
-from optimizer.cli._common import err_console
+from optimizer.cli._common import MISSION_HELP, err_console
 from sim.errors import PfsmError
 
 # sim.argos imports the engine (pymunk, numba): loaded only when the command runs, so the defaults
@@ -16,12 +16,13 @@ from sim.errors import PfsmError
 
 
 def argos(
-    mission: Annotated[str, typer.Option("--mission", "-m", help="aggregation, foraging or shelter.")],
+    mission: Annotated[str, typer.Option("--mission", "-m", help=MISSION_HELP)],
     output: Annotated[Path | None, typer.Option(
         "--output", "-o", help="Write the .argos file here (default: stdout).")] = None,
     steps: Annotated[int | None, typer.Option(
-        "--steps", help="Run length in control steps, one ARGoS tick each (default: pfsm's run length, "
-        "sim.engine.DEFAULT_STEPS: 2500 = 250 s).", show_default=False)] = None,
+        "--steps", help="Run length in control steps, one ARGoS tick each (default: the mission's run length, "
+        "sim.engine.DEFAULT_STEPS: 2500 = 250 s for Vanilla's missions and shelter, 1200 = 120 s for aac, cfa, lcn "
+        "and spc).", show_default=False)] = None,
     robots: Annotated[int | None, typer.Option(
         "--robots", help="Number of e-pucks, named so that their AutoMoDe ids are 1..N (default: "
         "sim.engine.DEFAULT_ROBOTS: 20).", show_default=False)] = None,
@@ -41,7 +42,11 @@ def argos(
 ) -> None:
     """Write an ARGoS3 .argos experiment for AutoMoDe matching a pfsm mission (run it with automode_main)."""
     from sim import argos as A
+    from sim.missions import get_mission
 
+    warning = get_mission(mission).argos_warning
+    if warning:
+        err_console.print(f"[bold yellow]warning:[/] {warning}", highlight=False, soft_wrap=True)
     text = A.argos_experiment(
         mission,
         steps=steps,

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -19,11 +20,20 @@ from rich.progress import (
 )
 from rich.text import Text
 
-from optimizer.cli._common import console, err_console, make_executor, parse_key_value, print_json
+from optimizer.cli._common import (
+    MISSION_HELP,
+    STEPS_HELP,
+    console,
+    err_console,
+    make_executor,
+    parse_key_value,
+    print_json,
+)
 from optimizer.cli._viz import SEARCH_APPLICATION_ID, ConnectOption, RrdOption, SpawnOption, chain, cli_recording
 from optimizer.mutations import MIXES
 from optimizer.search import SearchConfig, read_config, search
 from sim.errors import PfsmError
+from sim.missions import get_mission
 
 _CONFIG_FIELDS = {f.name for f in dataclasses.fields(SearchConfig)}
 _D = {f.name: f.default for f in dataclasses.fields(SearchConfig)}  # the CLI's defaults are the config's
@@ -39,8 +49,9 @@ class _RunsPerSecond(ProgressColumn):
 class _LiveProgress:
     """Budget bar (runs/s, ETA) and a status line (iteration, current and best score, last move) fed by events."""
 
-    def __init__(self, progress: Progress, budget: int) -> None:
+    def __init__(self, progress: Progress, budget: int, score: Callable[[float], float]) -> None:
         self.progress = progress
+        self.score = score  # the mission's printed score from pfsm's objective
         self.task = progress.add_task("budget", total=budget, status="starting")
         self.iteration, self.current, self.best, self.last = 0, None, None, "none yet"
 
@@ -58,17 +69,17 @@ class _LiveProgress:
             self.iteration = event["iteration"]
         elif kind == "decision" and event["accepted"]:
             self.current = event["mean"]
-            self.last = f"it {event['iteration']}: {event['label']} ({event['mean']:.4g})"
+            self.last = f"it {event['iteration']}: {event['label']} ({self.score(event['mean']):.4g})"
         elif kind == "test":
-            self.last = f"test score of the {event['which']}: {event['mean']:.4g}"
-        fmt = lambda x: "-" if x is None else f"{x:.4g}"  # noqa: E731
+            self.last = f"test score of the {event['which']}: {self.score(event['mean']):.4g}"
+        fmt = lambda x: "-" if x is None else f"{self.score(x):.4g}"  # noqa: E731
         self.progress.update(self.task, status=f"it {self.iteration} | current {fmt(self.current)} | best "
                                                f"{fmt(self.best)} | {self.last}")
 
 
 def search_command(
     ctx: typer.Context,
-    mission: Annotated[str, typer.Option(help="Mission name: aggregation, foraging, shelter.")] = _D["mission"],
+    mission: Annotated[str, typer.Option("--mission", "-m", help=MISSION_HELP)] = _D["mission"],
     budget: Annotated[int, typer.Option(help="Simulation runs the search may spend (the test runs are extra).")]
     = _D["budget"],
     top_k: Annotated[int, typer.Option("--top-k", help="Candidates simulated per iteration.")] = _D["top_k"],
@@ -127,7 +138,7 @@ def search_command(
                                            "the best (not in the budget); 0: none.")] = _D["test_runs"],
     seed: Annotated[int, typer.Option(help="Master seed: same seed, same search.")] = _D["seed"],
     workers: Annotated[int, typer.Option("--workers", "-j", help="Local worker processes.")] = 1,
-    steps: Annotated[int, typer.Option(help="Control steps per run (0.1 s each).")] = _D["steps"],
+    steps: Annotated[int | None, typer.Option(help=STEPS_HELP, show_default=False)] = _D["steps"],
     robots: Annotated[int, typer.Option(help="Robots per run.")] = _D["robots"],
     option: Annotated[list[str] | None, typer.Option("--option", "-o", help="Estimator option KEY=VALUE "
                                                      "(repeat), e.g. -o gamma=0.95")] = None,
@@ -178,7 +189,7 @@ def search_command(
         with cli_recording(rrd, spawn, connect, f"pfsm search {cfg.mission} seed {cfg.seed}",
                           SEARCH_APPLICATION_ID) as rec, \
                 make_executor(workers, scheduler) as executor, progress:
-            listener = _LiveProgress(progress, cfg.budget)
+            listener = _LiveProgress(progress, cfg.budget, get_mission(cfg.mission).score)
             if rec is not None:  # rerun is imported only here
                 from viz import SearchRecorder
 
@@ -190,15 +201,21 @@ def search_command(
         raise typer.Exit(130) from None
     from sim.argos import automode_command
 
+    the_mission = get_mission(cfg.mission)
     argos = automode_command(result.best_fsm, cfg.mission)
-    summary = {**dataclasses.asdict(result), "out": str(out_dir), "mission": cfg.mission, "argos_command": argos}
-    if as_json:
+    summary = {**dataclasses.asdict(result), "out": str(out_dir), "mission": cfg.mission, "argos_command": argos,
+               "minimised": the_mission.minimise}
+    if as_json:  # the means are pfsm's maximised objective; "minimised" says when ARGoS's score is its negation
         print_json(summary)
         return
-    console.print(f"[bold]best FSM[/] ({cfg.mission}):")
+    score = the_mission.score
+    sense = " (scores as ARGoS prints them: lower is better)" if the_mission.minimise else ""
+    console.print(f"[bold]best FSM[/] ({cfg.mission}){sense}:")
     console.print(result.best_fsm, highlight=False, soft_wrap=True)
-    console.print(_score_line("best ", result.best_mean, result.best_test_mean, cfg, "selection bias"), highlight=False)
-    console.print(_score_line("start", result.start_mean, result.start_test_mean, cfg, "difference"), highlight=False)
+    console.print(_score_line("best ", result.best_mean, result.best_test_mean, cfg, "selection bias", score),
+                  highlight=False)
+    console.print(_score_line("start", result.start_mean, result.start_test_mean, cfg, "difference", score),
+                  highlight=False)
     console.print(f"budget used {result.budget_used}/{cfg.budget} runs (+{result.test_runs_used} test runs; "
                   f"{result.replayed_runs} candidate runs read off the current's instead of simulated), "
                   f"{result.iterations} iterations, {result.accepted} improvements, ranker {result.estimator}; "
@@ -214,13 +231,15 @@ def search_command(
         console.print(f"continue with: pfsm search --resume {out_dir}", highlight=False)
 
 
-def _score_line(name: str, search_mean: float, test_mean: float | None, cfg: SearchConfig, gap: str) -> str:
-    """Search-seed mean next to the fresh-seed mean; for a selected FSM the gap is the selection bias."""
-    line = f"{name}: {search_mean:.4g} on the {cfg.runs} search seeds"
+def _score_line(name: str, search_mean: float, test_mean: float | None, cfg: SearchConfig, gap: str,
+                score: Callable[[float], float]) -> str:
+    """Search-seed mean next to the fresh-seed mean, as the mission prints scores; for a selected FSM the gap is
+    the selection bias."""
+    line = f"{name}: {score(search_mean):.4g} on the {cfg.runs} search seeds"
     if test_mean is None:
         return line + " (no test runs)"
-    return line + (f", {test_mean:.4g} on {cfg.test_runs} fresh test seeds "
-                   f"({gap} {search_mean - test_mean:+.3g})")
+    return line + (f", {score(test_mean):.4g} on {cfg.test_runs} fresh test seeds "
+                   f"({gap} {score(search_mean) - score(test_mean):+.3g})")
 
 
 def register(app: typer.Typer) -> None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from pathlib import Path
 from typing import Annotated
 
@@ -12,7 +13,15 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 from scipy import stats
 
-from optimizer.cli._common import console, err_console, make_executor, print_json, read_fsm_lines
+from optimizer.cli._common import (
+    MISSION_HELP,
+    STEPS_HELP,
+    console,
+    err_console,
+    make_executor,
+    print_json,
+    read_fsm_lines,
+)
 from optimizer.cli._viz import (
     SIMULATE_APPLICATION_ID,
     ConnectOption,
@@ -41,7 +50,7 @@ def _progress() -> Progress:
 
 
 def simulate(
-    mission: Annotated[str, typer.Option("--mission", "-m", help="aggregation, foraging or shelter.")],
+    mission: Annotated[str, typer.Option("--mission", "-m", help=MISSION_HELP)],
     fsm: Annotated[str | None, typer.Option("--fsm", help="An AutoMoDe FSM string (quote it).")] = None,
     fsm_file: Annotated[Path | None, typer.Option(
         "--fsm-file", help="A file of FSMs, one per line (`--fsm-config ID` prefixes, blank lines and # comments "
@@ -50,7 +59,7 @@ def simulate(
     seed: Annotated[int, typer.Option("--seed", help="Master seed; per-run seeds are spawned from it.")] = 0,
     workers: Annotated[int, typer.Option("--workers", "-j", help="Worker processes.")] = 1,
     scheduler: Annotated[str | None, typer.Option(help="Dask scheduler address, e.g. tcp://host:8786.")] = None,
-    steps: Annotated[int, typer.Option("--steps", help="Control steps per run (0.1 s each).")] = 2500,
+    steps: Annotated[int | None, typer.Option("--steps", help=STEPS_HELP, show_default=False)] = None,
     robots: Annotated[int, typer.Option("--robots", help="Robots per run.")] = 20,
     out: Annotated[Path | None, typer.Option("--out", help="Write the traces to this .npz file.")] = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print JSON instead of a table.")] = False,
@@ -61,13 +70,18 @@ def simulate(
         "--record-runs", help="How many runs (the first ones) --rrd/--spawn/--connect record; each is simulated "
         "once more, with poses.", rich_help_panel="Recording")] = 1,
 ) -> None:
-    """Simulate an FSM (per-run scores, mean, std; optionally its traces) or a file of FSMs (a row each)."""
-    from sim.missions import get_mission
+    """Simulate an FSM (per-run scores, mean, std; optionally its traces) or a file of FSMs (a row each).
+
+    Scores are printed as ARGoS prints them (SPC's is minimised); the traces of --out hold pfsm's
+    maximised objective."""
+    from sim.missions import get_mission, mission_key
     from sim.runner import derive_seeds, run_many
 
     if (fsm is None) == (fsm_file is None):
         raise FSMError("give exactly one of --fsm TEXT or --fsm-file FILE")
-    name = get_mission(mission).name
+    the_mission = get_mission(mission)
+    name = mission_key(mission)
+    steps = the_mission.default_steps if steps is None else steps
     for option, value, low in (("--runs", runs, 1), ("--workers", workers, 1), ("--steps", steps, 1),
                                ("--robots", robots, 1)):
         if value < low:
@@ -76,7 +90,7 @@ def simulate(
     if fsm_file is not None:
         if out is not None or recording:
             raise PfsmError("--out, --rrd, --spawn and --connect take one FSM: use --fsm")
-        _simulate_file(fsm_file, name, runs, seed, workers, scheduler, steps, robots, as_json)
+        _simulate_file(fsm_file, name, runs, seed, workers, scheduler, steps, robots, as_json, the_mission.score)
         return
     parsed = parse_fsm(fsm)
     if recording:  # fail on a bad sink before simulating, not after
@@ -88,14 +102,14 @@ def simulate(
         task = progress.add_task(f"simulating {name}", total=runs)
         traces = run_many(parsed, name, seeds, steps=steps, robots=robots, executor=executor,
                           progress=lambda done: progress.update(task, completed=done))
-    scores = traces.scores
+    scores = np.array([the_mission.score(s) for s in traces.scores])
     if recording:  # rerun is imported only here
         from viz import record_simulations
 
         with cli_recording(rrd, spawn, connect, f"pfsm simulate {name} seed {seed}",
                            SIMULATE_APPLICATION_ID) as rec:
             record_simulations(rec, parsed, name, seeds[:record_runs], steps=steps, robots=robots,
-                               scores=[float(s) for s in scores[:record_runs]])
+                               scores=[float(s) for s in traces.scores[:record_runs]])
     mean = float(np.mean(scores))
     std = float(np.std(scores, ddof=1)) if runs > 1 else 0.0
     if out is not None:
@@ -107,7 +121,7 @@ def simulate(
         from sim.argos import automode_command
 
         print_json({"fsm": emit_fsm(parsed), "argos_command": automode_command(parsed, name),
-                    "mission": name, "steps": steps, "robots": robots,
+                    "mission": name, "minimised": the_mission.minimise, "steps": steps, "robots": robots,
                     "master_seed": seed, "seeds": [int(s) for s in seeds], "scores": [float(s) for s in scores],
                     "mean": mean, "std": std, "ci95": _ci95(scores), "out": None if out is None else str(out)})
         return
@@ -126,7 +140,7 @@ def simulate(
 
 
 def _simulate_file(path: Path, mission: str, runs: int, seed: int, workers: int, scheduler: str | None,
-                   steps: int, robots: int, as_json: bool) -> None:
+                   steps: int, robots: int, as_json: bool, score: Callable[[float], float]) -> None:
     """Every good line of the file on the same seeds, one row each; bad lines reported, then exit code 2."""
     from sim.argos import automode_command
     from sim.runner import derive_seeds, score_many
@@ -139,6 +153,7 @@ def _simulate_file(path: Path, mission: str, runs: int, seed: int, workers: int,
             task = progress.add_task(f"simulating {len(fsms)} FSMs in {mission}", total=len(fsms) * runs)
             scores = score_many([f for _, f in fsms], mission, seeds, steps=steps, robots=robots,
                                 executor=executor, progress=lambda done: progress.update(task, completed=done))
+        scores = np.vectorize(score, otypes=[np.float64])(scores)
         for (where, parsed), row in zip(fsms, scores, strict=True):
             rows.append({"line": int(where.rsplit(":", 1)[1]), "id": parsed.id, "fsm": emit_fsm(parsed, with_id=False),
                          "argos_command": automode_command(parsed, mission),

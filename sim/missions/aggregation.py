@@ -8,7 +8,7 @@ from typing import ClassVar
 import numpy as np
 import numpy.typing as npt
 
-from sim.missions.base import BLACK, GRAY, Arena, Disc, Mission, MissionRun, dodecagon_walls
+from sim.missions.base import BLACK, GRAY, Arena, Disc, LoopFunctions, Mission, MissionRun, dodecagon_walls
 
 SPOT_RADIUS = 0.3
 SPOTS = ((0.55, 0.0), (-0.55, 0.0))  # spot 1 first (it wins ties)
@@ -28,6 +28,9 @@ class Aggregation(Mission):
     """
 
     name: ClassVar[str] = "aggregation"
+    summary: ClassVar[str] = "gather on either of two black spots (fraction on the fuller, at the end)"
+    loop_functions: ClassVar[LoopFunctions] = LoopFunctions("aggregation_loop_functions",
+                                                            "vanilla/libaggregation_loopfunc.so")
     arena: Arena = field(default_factory=_arena)
 
     def start(self, robots: int) -> MissionRun:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from abc import ABC, abstractmethod
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import ClassVar
 
@@ -134,12 +135,62 @@ class MissionRun(ABC):
         """Update after the physics of a step; return (o_t, credit) where credit (robots,) sums to o_t - o_{t-1}."""
 
 
+@dataclass(frozen=True)
+class LoopFunctions:
+    """The ARGoS loop functions that run a mission: `label` as registered, `library` relative to the
+    build's `loop-functions` folder, and whether they add the mission's non-boundary walls themselves."""
+
+    label: str
+    library: str
+    builds_interior_walls: bool = False
+
+
 class Mission(ABC):
-    """A mission: a name, an arena and an objective (F = o_T, r_t = o_t - o_{t-1})."""
+    """A mission: a name, an arena and an objective (F = o_T, r_t = o_t - o_{t-1}).
+
+    pfsm always maximises F. A mission whose ARGoS score is minimised (`minimise`) returns the
+    negated score as its objective, and `score` turns F back into the value ARGoS prints.
+    """
 
     name: ClassVar[str]
     arena: Arena
+    #: one line for listings and help
+    summary: ClassVar[str] = ""
+    #: run length when --steps is not given (control steps of 0.1 s)
+    default_steps: ClassVar[int] = 2500
+    #: ARGoS's score is minimised: the objective is its negation
+    minimise: ClassVar[bool] = False
+    #: the ARGoS loop functions for `pfsm export argos` (None: the mission cannot be exported)
+    loop_functions: ClassVar[LoopFunctions | None] = None
+    #: printed by `pfsm export argos` (a known problem of the upstream loop functions)
+    argos_warning: ClassVar[str | None] = None
+
+    def score(self, objective: float) -> float:
+        """The score as ARGoS prints it, from pfsm's (maximised) objective F."""
+        return -objective if self.minimise else objective
 
     @abstractmethod
     def start(self, robots: int) -> MissionRun:
         """A fresh objective tracker for a run with `robots` robots."""
+
+
+class PositionRun(MissionRun):
+    """o_t = value(x, y) of the positions at step t, for objectives ARGoS computes once at the end of the
+    run: F = o_T is that final value, and the steps before give the estimators intermediate rewards.
+    No robot owns a share of a coverage, so each robot's credit is r_t / N."""
+
+    def __init__(self, robots: int, value: Callable[[npt.NDArray[np.float64], npt.NDArray[np.float64]], float]) -> None:
+        self.robots = robots
+        self.value = value
+        self.previous = 0.0
+
+    def step(self, x: npt.NDArray[np.float64], y: npt.NDArray[np.float64]) -> tuple[float, npt.NDArray[np.float64]]:
+        objective = float(self.value(x, y))
+        credit = np.full(self.robots, (objective - self.previous) / self.robots)
+        self.previous = objective
+        return objective, credit
+
+
+def midpoints(low: float, high: float, n: int) -> npt.NDArray[np.float64]:
+    """The n midpoints of [low, high] cut into n equal cells (a midpoint quadrature rule)."""
+    return low + (np.arange(n) + 0.5) * ((high - low) / n)

@@ -8,7 +8,19 @@ from typing import ClassVar
 import numpy as np
 import numpy.typing as npt
 
-from sim.missions.base import BLACK, GRAY, WHITE, Arena, Disc, Light, Mission, MissionRun, Rect, dodecagon_walls
+from sim.missions.base import (
+    BLACK,
+    GRAY,
+    WHITE,
+    Arena,
+    Disc,
+    Light,
+    LoopFunctions,
+    Mission,
+    MissionRun,
+    Rect,
+    dodecagon_walls,
+)
 
 FOOD_RADIUS = 0.15
 FOOD_X = 0.75  # the two food discs are centred at (+-FOOD_X, 0)
@@ -28,6 +40,9 @@ class Foraging(Mission):
     has y <= -0.6 it drops the item and o_t grows by 1. Credit: 1 to the robot that delivered."""
 
     name: ClassVar[str] = "foraging"
+    summary: ClassVar[str] = "carry items from two black food sources to the white nest under the light"
+    loop_functions: ClassVar[LoopFunctions] = LoopFunctions("foraging_loop_functions",
+                                                            "vanilla/libforaging_loopfunc.so")
     arena: Arena = field(default_factory=_arena)
 
     def start(self, robots: int) -> MissionRun:

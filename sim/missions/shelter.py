@@ -15,6 +15,7 @@ from sim.missions.base import (
     Arena,
     Disc,
     Light,
+    LoopFunctions,
     Mission,
     MissionRun,
     Rect,
@@ -47,6 +48,10 @@ class Shelter(Mission):
     of robots in it at step t, F = o_T. Credit: 1 to each robot in the shelter at that step."""
 
     name: ClassVar[str] = "shelter"
+    summary: ClassVar[str] = "Chocolate SCA: gather in the white shelter, open on the light's side (robot-steps inside)"
+    # the SCA loop functions build the shelter's three walls in Init()
+    loop_functions: ClassVar[LoopFunctions] = LoopFunctions(
+        "chocolate_sca_loop_functions", "chocolate/SCA/libchocolate_sca_loopfunc.so", builds_interior_walls=True)
     arena: Arena = field(default_factory=_arena)
 
     def start(self, robots: int) -> MissionRun:
