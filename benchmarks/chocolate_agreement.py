@@ -60,7 +60,8 @@ def _done(path: Path) -> dict[tuple[str, str, int], dict]:
     return done
 
 
-def simulate_missing(reference: Path, runs: int, workers: int, store: Path) -> dict[tuple[str, str, int], dict]:
+def simulate_missing(reference: Path, runs: int, workers: int, store: Path,
+                     missions: tuple[str, ...] = MISSIONS) -> dict[tuple[str, str, int], dict]:
     from concurrent.futures import ProcessPoolExecutor
 
     from sim.missions import get_mission
@@ -69,7 +70,7 @@ def simulate_missing(reference: Path, runs: int, workers: int, store: Path) -> d
     done = _done(store)
     seeds = derive_seeds(SEED_MASTER, runs)
     with ProcessPoolExecutor(workers) as pool:
-        for mission in MISSIONS:
+        for mission in missions:
             score = get_mission(mission).score
             for row in read_reference(reference / f"chocolate_{mission}.tsv"):
                 if (mission, row["id"], runs) in done:
@@ -88,6 +89,21 @@ def simulate_missing(reference: Path, runs: int, workers: int, store: Path) -> d
 def _welch(a: np.ndarray, b: np.ndarray) -> float:
     se = math.sqrt(a.var(ddof=1) / len(a) + b.var(ddof=1) / len(b))
     return (a.mean() - b.mean()) / se if se > 0 else (0.0 if a.mean() == b.mean() else math.inf)
+
+
+def noise_ceiling(per_seed: list[np.ndarray], draws: int = 2000) -> tuple[float, float, float]:
+    """The Spearman correlation a simulator identical to ARGoS would reach on these FSMs: two bootstrap resamples
+    of each FSM's per-seed scores stand for two independent measurements; (5 %, median, 95 %) over the draws."""
+    from scipy import stats
+
+    rng = np.random.default_rng(0)
+    rhos = []
+    for _ in range(draws):
+        one = [rng.choice(s, s.size).mean() for s in per_seed]
+        two = [rng.choice(s, s.size).mean() for s in per_seed]
+        rho = stats.spearmanr(one, two).statistic
+        rhos.append(0.0 if np.isnan(rho) else rho)
+    return tuple(float(q) for q in np.quantile(rhos, [0.05, 0.5, 0.95]))
 
 
 def report(reference: Path, runs: int, done: dict) -> tuple[str, dict]:
@@ -115,13 +131,20 @@ def report(reference: Path, runs: int, done: dict) -> tuple[str, dict]:
         if mission in COMPARED:
             rho = float(stats.spearmanr(a, p).statistic)
             ratios = a / p
+            ceiling = noise_ceiling([np.asarray(r["argos"]) for r in rows])
+            low = int(np.sum(p < a))
+            sign_p = float(stats.binomtest(low, len(rows)).pvalue)
             summary = {"fsms": len(rows), "spearman": rho, "median_ratio": float(np.median(ratios)),
                        "ratio_of_sums": float(a.sum() / p.sum()), "min_ratio": float(ratios.min()),
-                       "max_ratio": float(ratios.max())}
+                       "max_ratio": float(ratios.max()), "ceiling": ceiling, "pfsm_lower": low, "sign_p": sign_p}
             met = rho >= 0.9 and 0.9 <= summary["median_ratio"] <= 1.1 and 0.9 <= summary["ratio_of_sums"] <= 1.1
             lines.append(f"Spearman {rho:.3f} over {len(rows)} FSMs; ratio median {summary['median_ratio']:.3f}, of "
                          f"the sums {summary['ratio_of_sums']:.3f}, range {ratios.min():.3f}..{ratios.max():.3f}; "
                          f"target (Spearman >= 0.9, ratios 0.9-1.1) {'met' if met else 'MISSED'}")
+            lines.append(f"noise ceiling: two independent 30-seed measurements of these FSMs (ARGoS's per-seed scores "
+                         f"resampled twice) rank-correlate {ceiling[1]:.3f} (median; 90 % of resamples "
+                         f"{ceiling[0]:.3f}..{ceiling[2]:.3f}); pfsm below ARGoS on {low} of {len(rows)} FSMs "
+                         f"(sign test p = {sign_p:.2g})")
             summary["met"] = met
             table[mission] = summary
         lines.append("")

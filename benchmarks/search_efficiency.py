@@ -37,6 +37,8 @@ Arms (--scale full: 2500 steps, 20 robots, --runs 10):
                       operators' record in the search) and turns-dawis (cued-turns ranked by dawis;
                       both defined after the twelfth run, not yet run)
     aggregation, shelter: from random starts, 3 seeds, budget 1000: default, random, irace
+Arms (--scale chocolate: 1200 steps, 20 robots, --runs 10): aac, cfa, lcn and spc from random starts, 10
+    search seeds, budget 2000: default, random, irace
     cued-open and cued-pi (the eighth run: --rank-by p-improve, cued-open also --share-pool open); cued-spread
     and cued-turns (the ninth run: --rank-by spread, and p-improve+spread; the tenth ran cued-turns in every
     scenario, and aggregation and shelter with `--seeds 10 --arms random-cued cued-pi cued-turns`)
@@ -183,6 +185,11 @@ SCALES = {
         Scenario("shelter-random", "shelter", 1000, 3, ("default", "random", "irace", *FIFTH_RUN_ARMS,
                                                         "default-v2", "random-v2")),
     )),
+    # the Chocolate benchmark's four new missions at the study's 120 s, from random starts (issue 40); the arms
+    # are the search's default, the random order of the same loop, and irace
+    "chocolate": Scale(1200, 20, 10, 30, tuple(
+        Scenario(f"{mission}-random", mission, 2000, 10, ("default", "random", "irace"))
+        for mission in ("aac", "cfa", "lcn", "spc"))),
     "small": Scale(400, 20, 4, 10, (
         Scenario("foraging-random", "foraging", 120, 2, ("default", "random")),
         Scenario("foraging-elite", "foraging", 80, 2, ("default", "dwis", "random", "all"), ELITE_947),

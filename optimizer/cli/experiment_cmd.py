@@ -55,8 +55,8 @@ def _show(result: PredictionResult) -> None:
 
 
 def _run(kind: str, mission: str, base: str | None, base_file: Path | None, line: int, count: int,
-         estimator: list[str], runs: int, seed: int, steps: int | None, robots: int, workers: int, scheduler: str | None,
-         as_json: bool) -> None:
+         estimator: list[str], runs: int, seed: int, steps: int | None, robots: int, workers: int,
+         scheduler: str | None, as_json: bool) -> None:
     fsm = read_base(base, base_file, line)
     count = fsm.n_states if kind == "removal" else count
     err_console.print(f"simulating the base and up to {count} targets x {runs} runs...")

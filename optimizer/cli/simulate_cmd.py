@@ -125,7 +125,8 @@ def simulate(
                     "master_seed": seed, "seeds": [int(s) for s in seeds], "scores": [float(s) for s in scores],
                     "mean": mean, "std": std, "ci95": _ci95(scores), "out": None if out is None else str(out)})
         return
-    console.print(f"{name}: {runs} run(s) of {steps} steps, {robots} robots", highlight=False)
+    sense = " (scores as ARGoS prints them: lower is better)" if the_mission.minimise else ""
+    console.print(f"{name}: {runs} run(s) of {steps} steps, {robots} robots{sense}", highlight=False)
     table = Table()
     for column in ("run", "seed", "score"):
         table.add_column(column, justify="right")
