@@ -76,6 +76,7 @@ import numpy as np
 
 from optimizer.search import SearchConfig, fresh_seeds, search
 from sim import SimJob, run_job
+from sim.missions import get_mission
 
 HERE = Path(__file__).parent
 ELITE_947 = ("--nstates 3 --s0 0 --rwm0 15 --n0 4 --n0x0 1 --c0x0 4 --p0x0 9 --w0x0 3.03 --n0x1 1 --c0x1 3 --p0x1 1 "
@@ -394,8 +395,11 @@ def report(scale_name: str, scale: Scale, runs_dir: Path, pool: ProcessPoolExecu
     seeds_of: dict[str, dict[str, list[int]]] = {}  # the search seed of each row of figure's curves
     for sc in scale.scenarios:
         points = checkpoints(sc.budget)
+        minimised = get_mission(sc.mission).minimise
         lines.append(f"\n## {sc.name} ({sc.mission}, budget {sc.budget}, start: "
-                     f"{'elite 947' if sc.initial else 'random'})")
+                     f"{'elite 947' if sc.initial else 'random'})"
+                     + (" (scores as ARGoS prints them, lower is better; the figure and the comparisons below "
+                        "show pfsm's objective, -score)" if minimised else ""))
         lines.append(f"{'arm':10s} {'done':>5s}  checkpoints (runs): " + " ".join(str(p) for p in points))
         figure[sc.name] = {}
         for arm in sc.arms:
@@ -413,8 +417,9 @@ def report(scale_name: str, scale: Scale, runs_dir: Path, pool: ProcessPoolExecu
                 lines.append(f"{arm:10s} {0:>2d}/{planned:<2d} (not run yet)")
                 continue
             curves = np.array([[np.nan if v is None else v for v in row] for row in rows], dtype=float)
-            med = np.nanmedian(curves, axis=0)
-            lo, hi = np.nanmin(curves, axis=0), np.nanmax(curves, axis=0)
+            shown = -curves if minimised else curves
+            med = np.nanmedian(shown, axis=0)
+            lo, hi = np.nanmin(shown, axis=0), np.nanmax(shown, axis=0)
             digits = 3 if np.nanmax(np.abs(curves)) < 10 else 1  # aggregation scores are fractions
             cells = " ".join(f"{m:.{digits}f} [{a:.{digits}f}, {b:.{digits}f}]" for m, a, b in zip(med, lo, hi,
                                                                                           strict=True))

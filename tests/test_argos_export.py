@@ -315,3 +315,17 @@ def test_the_automode_command_line_reads_back_as_the_fsm():
     assert line.startswith("automode_main -n -c shelter.argos --seed 7 --fsm-config --nstates 2 ")
     assert "947" not in line  # automode_main reads no irace label
     assert parse_fsm(line).states == fsm.states
+
+
+def test_cli_cfa_warns_about_the_upstream_bug(capsys):
+    code, out, err = run(capsys, "export", "argos", "-m", "cfa")
+    assert code == 0 and parse(out).find("loop_functions").get("label") == "chocolate_cfa_loop_functions"
+    assert "warning:" in err and "fTotalDistance +=" in err
+    code, _, err = run(capsys, "export", "argos", "-m", "lcn")
+    assert code == 0 and "warning" not in err
+
+
+@pytest.mark.parametrize("name, seconds", [("aac", 120), ("cfa", 120), ("lcn", 120), ("spc", 120), ("foraging", 250)])
+def test_the_missions_own_length(name, seconds):
+    experiment = parse(A.argos_experiment(name)).find("framework").find("experiment")
+    assert float(experiment.get("length")) == seconds

@@ -36,9 +36,13 @@ def read_base(base: str | None, base_file: Path | None, line: int) -> FSM:
 
 
 def _show(result: PredictionResult) -> None:
+    from sim.missions import get_mission
+
+    units = " (pfsm's objective, -score: higher is better; p_k needs a positive base)" \
+        if get_mission(result.mission).minimise else ""
     console.print(f"[bold]{result.mission}[/], {len(result.targets)} targets of kind {result.kind}; base measured "
-                  f"{result.base_mean:.4g}; targets measured {min(result.measured):.4g}..{max(result.measured):.4g}",
-                  highlight=False)
+                  f"{result.base_mean:.4g}; targets measured {min(result.measured):.4g}..{max(result.measured):.4g}"
+                  f"{units}", highlight=False)
     table = Table(title_justify="left", caption="r: Pearson, rho: Spearman, top3: the best target is in the top 3 "
                   "by prediction; p_k lower is better; ms per target; mean ESS of the weights", caption_justify="left")
     for column in ("estimator", "NSE", "r", "rho", "top3", "p_1", "p_2", "p_3", "p_4", "ms", "ESS"):
