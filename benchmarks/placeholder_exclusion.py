@@ -15,7 +15,6 @@ recorded in benchmarks/results/placeholder_exclusion.txt; docs/missions.md state
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
@@ -24,6 +23,8 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+
+from sim.engine import initial_poses as _PLAIN  # noqa: E402
 
 HOLE = (0.4, -0.6)  # demiurge's stacked placeholders
 CASES = (
@@ -39,35 +40,17 @@ CASES = (
 
 
 def excluded_poses(rng, robots, walls, radius=None):
-    """sim.engine.initial_poses with demiurge's placeholder hole: robot i < robots - 1 also redraws within
-    2 robot radii of (0.4, -0.6), where the robots after it still wait."""
+    """pfsm's placement with demiurge's placeholder hole: robots 1..19 also redraw near (0.4, -0.6)."""
     from sim import engine
-    from sim import sensors as S
 
-    radius = engine.PLACEMENT_RADIUS if radius is None else radius
-    xs, ys, thetas = np.zeros(robots), np.zeros(robots), np.zeros(robots)
-    for i in range(robots):
-        for _ in range(engine.PLACEMENT_TRIES):
-            a, b = rng.random(2)
-            if a > b:
-                a, b = b, a
-            angle = 2.0 * math.pi * a / b if b > 0.0 else 0.0
-            x, y = b * radius * math.cos(angle), b * radius * math.sin(angle)
-            theta = rng.uniform(0.0, 2.0 * math.pi)
-            free = i == 0 or np.min((xs[:i] - x) ** 2 + (ys[:i] - y) ** 2) >= (2 * S.ROBOT_RADIUS) ** 2
-            waiting = i < robots - 1 and (x - HOLE[0]) ** 2 + (y - HOLE[1]) ** 2 < (2 * S.ROBOT_RADIUS) ** 2
-            if free and not waiting and walls.distance(np.array([complex(x, y)])).min() >= S.ROBOT_RADIUS:
-                xs[i], ys[i], thetas[i] = x, y, theta
-                break
-    return xs, ys, thetas
+    return _PLAIN(rng, robots, walls, engine.PLACEMENT_RADIUS if radius is None else radius, waiting=HOLE)
 
 
 def _score(job: tuple[str, str, int, bool]) -> float:
     from sim import engine
 
     mission, fsm, seed, hole = job
-    if hole:
-        engine.initial_poses = excluded_poses
+    engine.initial_poses = excluded_poses if hole else _PLAIN
     return engine.simulate(fsm, mission, seed).score
 
 
@@ -88,13 +71,12 @@ def main() -> None:
     from scipy import stats
 
     from sim import sensors as S
-    from sim.engine import initial_poses
     from sim.missions import get_mission
     from sim.runner import derive_seeds
 
     seeds = derive_seeds(77, args.runs)
     walls = S.WallSet.from_walls(get_mission("foraging").arena.walls)
-    moved = sum(not np.array_equal(initial_poses(np.random.default_rng(s), 20, walls)[0],
+    moved = sum(not np.array_equal(_PLAIN(np.random.default_rng(s), 20, walls)[0],
                                    excluded_poses(np.random.default_rng(s), 20, walls)[0]) for s in seeds[:200])
     lines = [f"# pfsm's placement with and without demiurge's placeholder hole ({args.runs} seeds, the same for "
              f"both; derive_seeds(77, {args.runs}))",

@@ -48,10 +48,14 @@ def sensing_draws(robots: int) -> int:
     return robots * 19 + robots * robots + robots
 
 
-def initial_poses(rng: np.random.Generator, robots: int, walls: S.WallSet,
-                  radius: float = PLACEMENT_RADIUS) -> tuple[npt.NDArray[np.float64], ...]:
+def initial_poses(rng: np.random.Generator, robots: int, walls: S.WallSet, radius: float = PLACEMENT_RADIUS,
+                  waiting: tuple[float, float] | None = None) -> tuple[npt.NDArray[np.float64], ...]:
     """AutoMoDe's placement: a, b ~ U(0, 1) swapped so a <= b, position b R (cos 2 pi a/b, sin 2 pi a/b),
-    heading U(0, 2 pi); redrawn while the robot overlaps an earlier robot or a wall."""
+    heading U(0, 2 pi); redrawn while the robot overlaps an earlier robot or a wall.
+
+    `waiting`: where the robots not yet placed wait, as ARGoS's placeholders do (demiurge stacks them
+    at (0.4, -0.6)); every robot but the last also redraws when it overlaps that point. pfsm's runs
+    leave it None (docs/missions.md: benchmarks/placeholder_exclusion.py measured its effect)."""
     xs, ys, thetas = np.zeros(robots), np.zeros(robots), np.zeros(robots)
     for i in range(robots):
         for _ in range(PLACEMENT_TRIES):
@@ -62,6 +66,8 @@ def initial_poses(rng: np.random.Generator, robots: int, walls: S.WallSet,
             x, y = b * radius * math.cos(angle), b * radius * math.sin(angle)
             theta = rng.uniform(0.0, 2.0 * math.pi)
             free = i == 0 or np.min((xs[:i] - x) ** 2 + (ys[:i] - y) ** 2) >= (2 * S.ROBOT_RADIUS) ** 2
+            if waiting is not None and i < robots - 1:
+                free = free and (x - waiting[0]) ** 2 + (y - waiting[1]) ** 2 >= (2 * S.ROBOT_RADIUS) ** 2
             if free and (len(walls) == 0 or walls.distance(np.array([complex(x, y)])).min() >= S.ROBOT_RADIUS):
                 xs[i], ys[i], thetas[i] = x, y, theta
                 break

@@ -203,3 +203,20 @@ def test_final_position_objectives_are_the_final_positions_value(mission):
     result = sim.run(20)
     value = {"cfa": CFA.coverage, "lcn": LCN.network_area, "spc": SPC.negated_score}[mission]
     assert result.score == value(sim.world.x, sim.world.y)
+
+
+def test_placement_can_leave_argos_placeholder_hole():
+    """`waiting` (not pfsm's default): every robot but the last redraws within 2 radii of the waiting robots."""
+    from sim import sensors as S
+    from sim.engine import initial_poses
+    from sim.missions import get_mission
+
+    walls = S.WallSet.from_walls(get_mission("foraging").arena.walls)
+    near = 0
+    for seed in range(40):
+        x, y, _ = initial_poses(np.random.default_rng(seed), 20, walls, waiting=(0.4, -0.6))
+        d = np.hypot(x - 0.4, y + 0.6)
+        assert np.all(d[:-1] >= 2 * S.ROBOT_RADIUS)
+        near += int(np.any(np.hypot(*initial_poses(np.random.default_rng(seed), 20, walls)[:2]
+                                    - np.array([[0.4], [-0.6]])) < 2 * S.ROBOT_RADIUS))
+    assert near > 0  # without the hole some start there (so the test can fail)

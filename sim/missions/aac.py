@@ -13,6 +13,7 @@ from sim.missions.base import (
     GRAY,
     WHITE,
     Arena,
+    CountRun,
     Disc,
     Light,
     LoopFunctions,
@@ -46,14 +47,9 @@ class AAC(Mission):
     arena: Arena = field(default_factory=_arena)
 
     def start(self, robots: int) -> MissionRun:
-        return _AACRun()
+        return CountRun(on_black_spot)
 
 
-class _AACRun(MissionRun):
-    def __init__(self) -> None:
-        self.total = 0.0
-
-    def step(self, x: npt.NDArray[np.float64], y: npt.NDArray[np.float64]) -> tuple[float, npt.NDArray[np.float64]]:
-        on = np.sqrt((x - BLACK_SPOT[0]) ** 2 + (y - BLACK_SPOT[1]) ** 2) <= SPOT_RADIUS  # as ARGoS rounds it
-        self.total += float(np.count_nonzero(on))
-        return self.total, on.astype(np.float64)
+def on_black_spot(x: npt.NDArray[np.float64], y: npt.NDArray[np.float64]) -> npt.NDArray[np.bool_]:
+    """Robots whose centre is within 0.3 m of the black spot's centre, the length computed as ARGoS does."""
+    return np.sqrt((x - BLACK_SPOT[0]) ** 2 + (y - BLACK_SPOT[1]) ** 2) <= SPOT_RADIUS

@@ -174,6 +174,21 @@ class Mission(ABC):
         """A fresh objective tracker for a run with `robots` robots."""
 
 
+class CountRun(MissionRun):
+    """o_t = robot-steps so far with the centre in a region (`inside(x, y)`: a bool per robot); credit 1 to
+    each robot in it at that step."""
+
+    def __init__(self, inside: Callable[[npt.NDArray[np.float64], npt.NDArray[np.float64]], npt.NDArray[np.bool_]]
+                 ) -> None:
+        self.inside = inside
+        self.total = 0.0
+
+    def step(self, x: npt.NDArray[np.float64], y: npt.NDArray[np.float64]) -> tuple[float, npt.NDArray[np.float64]]:
+        inside = self.inside(x, y)
+        self.total += float(np.count_nonzero(inside))
+        return self.total, inside.astype(np.float64)
+
+
 class PositionRun(MissionRun):
     """o_t = value(x, y) of the positions at step t, for objectives ARGoS computes once at the end of the
     run: F = o_T is that final value, and the steps before give the estimators intermediate rewards.

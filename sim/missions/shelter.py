@@ -13,6 +13,7 @@ from sim.missions.base import (
     GRAY,
     WHITE,
     Arena,
+    CountRun,
     Disc,
     Light,
     LoopFunctions,
@@ -55,14 +56,9 @@ class Shelter(Mission):
     arena: Arena = field(default_factory=_arena)
 
     def start(self, robots: int) -> MissionRun:
-        return _ShelterRun()
+        return CountRun(in_shelter)
 
 
-class _ShelterRun(MissionRun):
-    def __init__(self) -> None:
-        self.total = 0.0
-
-    def step(self, x: npt.NDArray[np.float64], y: npt.NDArray[np.float64]) -> tuple[float, npt.NDArray[np.float64]]:
-        inside = (np.abs(x) < SHELTER_HALF_X) & (np.abs(y) < SHELTER_HALF_Y)
-        self.total += float(inside.sum())
-        return self.total, inside.astype(np.float64)
+def in_shelter(x: npt.NDArray[np.float64], y: npt.NDArray[np.float64]) -> npt.NDArray[np.bool_]:
+    """Robots whose centre is in the shelter rectangle (bounds excluded)."""
+    return (np.abs(x) < SHELTER_HALF_X) & (np.abs(y) < SHELTER_HALF_Y)
