@@ -12,8 +12,10 @@ pfsm means are listed for the record and its objective is checked by known answe
 (tests/test_chocolate_missions.py).
 
 Resumable: each FSM's pfsm scores are appended to benchmarks/results/chocolate_agreement.jsonl as
-they complete, and a rerun simulates only what is missing. Writes chocolate_agreement.txt and the
-figure docs/img/chocolate_agreement.png.
+they complete, and a rerun simulates only what is missing; each record names the simulator version
+that made it, and only the current version's are read. Writes chocolate_agreement.txt and the figure
+docs/img/chocolate_agreement.png (the report of version 1, before the proximity rays moved to ARGoS's
+ring, is kept as chocolate_agreement_v1.txt).
 """
 
 from __future__ import annotations
@@ -28,6 +30,8 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+
+from sim.version import SIMULATOR_VERSION  # noqa: E402
 
 MISSIONS = ("aac", "cfa", "lcn", "spc")
 COMPARED = ("aac", "lcn", "spc")  # CFA's reference scores are the upstream bug's constant
@@ -56,7 +60,8 @@ def _done(path: Path) -> dict[tuple[str, str, int], dict]:
                 rec = json.loads(line)
             except json.JSONDecodeError:  # a line cut by a kill: simulated again
                 continue
-            done[(rec["mission"], rec["id"], rec["runs"])] = rec
+            if rec.get("version", 1) == SIMULATOR_VERSION:  # another simulator's runs are kept, not mixed in
+                done[(rec["mission"], rec["id"], rec["runs"])] = rec
     return done
 
 
@@ -76,8 +81,8 @@ def simulate_missing(reference: Path, runs: int, workers: int, store: Path,
                 if (mission, row["id"], runs) in done:
                     continue
                 objective = score_many([row["fsm"]], mission, seeds, executor=pool)[0]
-                rec = {"mission": mission, "id": row["id"], "runs": runs, "fsm": row["fsm"],
-                       "pfsm": [score(float(v)) for v in objective]}
+                rec = {"version": SIMULATOR_VERSION, "mission": mission, "id": row["id"], "runs": runs,
+                       "fsm": row["fsm"], "pfsm": [score(float(v)) for v in objective]}
                 with store.open("a") as fh:
                     fh.write(json.dumps(rec) + "\n")
                 done[(mission, row["id"], runs)] = rec
@@ -109,7 +114,8 @@ def noise_ceiling(per_seed: list[np.ndarray], draws: int = 2000) -> tuple[float,
 def report(reference: Path, runs: int, done: dict) -> tuple[str, dict]:
     from scipy import stats
 
-    lines = [f"# pfsm against ARGoS3 + AutoMoDe in the Chocolate missions: {runs} pfsm runs per FSM "
+    lines = [f"# pfsm (simulator version {SIMULATOR_VERSION}) against ARGoS3 + AutoMoDe in the Chocolate missions: "
+             f"{runs} pfsm runs per FSM "
              f"(derive_seeds({SEED_MASTER}, {runs})), ARGoS seeds 1..30; 1200 steps",
              "# ratio = ARGoS mean / pfsm mean; t = Welch's t of (pfsm - ARGoS); SPC is minimised (scores as ARGoS "
              "prints them)", ""]

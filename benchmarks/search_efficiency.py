@@ -77,6 +77,7 @@ import numpy as np
 from optimizer.search import SearchConfig, fresh_seeds, search
 from sim import SimJob, run_job
 from sim.missions import get_mission
+from sim.version import SIMULATOR_VERSION
 
 HERE = Path(__file__).parent
 ELITE_947 = ("--nstates 3 --s0 0 --rwm0 15 --n0 4 --n0x0 1 --c0x0 4 --p0x0 9 --w0x0 3.03 --n0x1 1 --c0x1 3 --p0x1 1 "
@@ -211,7 +212,8 @@ class TestScores:
                     r = json.loads(line)
                 except json.JSONDecodeError:
                     continue
-                self.cache[(r["mission"], r["fsm"], r["seed"])] = r["score"]
+                if r.get("simulator", 1) == SIMULATOR_VERSION:  # another version's runs differ: simulated again
+                    self.cache[(r["mission"], r["fsm"], r["seed"])] = r["score"]
 
     def mean(self, mission: str, fsm: str, pool: ProcessPoolExecutor) -> float:
         s = self.scale
@@ -220,7 +222,8 @@ class TestScores:
         with open(self.path, "a") as fh:
             for seed, trace in zip(missing, pool.map(run_job, jobs), strict=True):
                 self.cache[(mission, fsm, seed)] = trace.score
-                fh.write(json.dumps({"mission": mission, "fsm": fsm, "seed": seed, "score": trace.score}) + "\n")
+                fh.write(json.dumps({"mission": mission, "fsm": fsm, "seed": seed, "score": trace.score,
+                                     "simulator": SIMULATOR_VERSION}) + "\n")
                 fh.flush()
         return float(np.mean([self.cache[(mission, fsm, seed)] for seed in self.seeds]))
 
@@ -278,7 +281,9 @@ def search_trajectory(out: Path) -> list[tuple[int, str]]:
     lines = (out / "events.jsonl").read_text().splitlines()
     logged = [json.loads(line) for line in lines if '"event": "best"' in line]
     if logged:  # the search logs its own best (`best` events); older logs are replayed below
-        return [(e["budget_used"], e["fsm"]) for e in logged if e["event"] == "best"]
+        points = [(e["budget_used"], e["fsm"]) for e in logged if e["event"] == "best"]
+        # the finalists' choice is logged again when it is the best already: not a change
+        return [p for k, p in enumerate(points) if k == 0 or p[1] != points[k - 1][1]]
     best, points = -np.inf, []
     pending: tuple[str, float] | None = None  # an improvement (or the population winner) awaiting its baseline
 

@@ -64,6 +64,7 @@ from sim.errors import PfsmError
 from sim.fsm import FSM, Variant, emit_fsm, parse_fsm, state_index_map
 from sim.missions import get_mission
 from sim.trace import Trace, TraceSet
+from sim.version import SIMULATOR_VERSION
 
 LOG_VERSION = 2
 RANKERS = ("random", "all", "oracle")  # besides every estimator name
@@ -482,6 +483,10 @@ def read_config(out_dir: Path) -> SearchConfig:
         raise PfsmError(f"{out_dir}: no search log to resume (events.jsonl missing or empty)") from None
     if first.get("event") != "start" or first.get("version") != LOG_VERSION:
         raise PfsmError(f"{path}: not a pfsm search log of version {LOG_VERSION}")
+    written_by = first.get("simulator", 1)  # logs before the field were version 1's
+    if written_by != SIMULATOR_VERSION:
+        raise PfsmError(f"{path}: its runs come from pfsm's simulator version {written_by}, and this pfsm's is "
+                        f"{SIMULATOR_VERSION} (docs/simulator.md): runs of the two do not mix; start a new search")
     return SearchConfig.from_dict({**ADDED_FIELDS, **first["config"]})
 
 
@@ -820,7 +825,8 @@ class _Search:
 
     def run(self) -> SearchResult:
         c = self.c
-        self.log.emit({"event": "start", "version": LOG_VERSION, "config": c.to_dict(), "seeds": self.seeds})
+        self.log.emit({"event": "start", "version": LOG_VERSION, "simulator": SIMULATOR_VERSION, "config": c.to_dict(),
+                       "seeds": self.seeds})
         self.accepted = self.restarts = 0
         try:
             current, scores = self._start()

@@ -21,6 +21,7 @@ from sim.sensors import (
     MAX_SPEED,
     NOISE,
     PROX_RANGE,
+    PROX_RAY_ANGLES,
     PROX_RING_RADIUS,
     RAB_RANGE,
     RAB_RANGE_OFFSET_CM,
@@ -29,8 +30,10 @@ from sim.sensors import (
     SENSOR_ANGLES,
 )
 
-_CA = np.cos(SENSOR_ANGLES)
+_CA = np.cos(SENSOR_ANGLES)  # the sensors' label angles: the controller's vector sums, the light sensors
 _SA = np.sin(SENSOR_ANGLES)
+_RAY_CA = np.cos(PROX_RAY_ANGLES)  # where the proximity rays point (ARGoS's ring)
+_RAY_SA = np.sin(PROX_RAY_ANGLES)
 _GX = GROUND_OFFSETS.real.copy()
 _GY = GROUND_OFFSETS.imag.copy()
 _PI = math.pi
@@ -109,8 +112,8 @@ def sense(x, y, theta, wall, patches, env, u, hist, ring, t, sensed, ints, recei
             dy = y[j] - y[i]
             near_r[j] = j != i and dx * dx + dy * dy < pair_reach2
         for k in range(8):
-            ux = cs[i] * _CA[k] - sn[i] * _SA[k]
-            uy = sn[i] * _CA[k] + cs[i] * _SA[k]
+            ux = cs[i] * _RAY_CA[k] - sn[i] * _RAY_SA[k]
+            uy = sn[i] * _RAY_CA[k] + cs[i] * _RAY_SA[k]
             ox = x[i] + PROX_RING_RADIUS * ux
             oy = y[i] + PROX_RING_RADIUS * uy
             best = np.inf

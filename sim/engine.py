@@ -23,6 +23,7 @@ from sim.missions import Mission, get_mission
 from sim.missions.base import Arena, Disc
 from sim.physics import PhysicsWorld
 from sim.trace import Trace
+from sim.version import SIMULATOR_VERSION  # noqa: F401 (the engine's version, importable from here too)
 
 DEFAULT_STEPS = 2500  # Vanilla's 250 s; a mission may set its own (`Mission.default_steps`)
 DEFAULT_ROBOTS = 20

@@ -24,6 +24,11 @@ WHEEL_BASE = 0.053
 MAX_SPEED = 0.12  # m/s, 12 cm/s
 SENSOR_ANGLES = np.deg2rad([17.0, 50.0, 90.0, 150.0, 210.0, 270.0, 310.0, 343.0])
 SENSOR_DIRS = np.exp(1j * SENSOR_ANGLES)  # proximity and light sensors, counter-clockwise from the heading
+#: where ARGoS casts the 8 proximity rays: argos3-epuck's epuck_entity.cpp adds an evenly spaced sensor ring from
+#: PROXIMITY_SENSOR_RING_START_ANGLE = pi / 16, so at 11.25 + 45 k degrees, while each reading keeps its label
+#: angle (SENSOR_ANGLES) in the controller's sums (docs/simulator.md, version 2)
+PROX_RAY_ANGLES = np.pi / 16 + np.arange(8) * (np.pi / 4)
+PROX_RAY_DIRS = np.exp(1j * PROX_RAY_ANGLES)
 PROX_RING_RADIUS = ROBOT_RADIUS + 0.001  # as ARGoS's e-puck model: the rays start 1 mm outside the body
 PROX_RANGE = 0.05
 NOISE = 0.05  # uniform noise half-width of proximity, light and ground readings
@@ -122,7 +127,7 @@ def proximity_distances(z: CArray, h: CArray, walls: WallSet, dist: FArray) -> F
 
     A ray that starts inside an obstacle hits it at distance 0.
     """
-    u = h[:, None] * SENSOR_DIRS  # ray directions (R, 8)
+    u = h[:, None] * PROX_RAY_DIRS  # ray directions (R, 8): ARGoS's ring, not the labels
     o = z[:, None] + PROX_RING_RADIUS * u  # ray origins
     hit = np.full(u.shape, np.inf)
     iw, bw = walls.near(z, PROX_RING_RADIUS + PROX_RANGE)

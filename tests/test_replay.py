@@ -127,14 +127,14 @@ def test_a_trace_says_which_states_parameters_acted():
 
 def test_a_walk_length_no_turn_lasted_long_enough_to_tell_replays_with_params():
     current = parse_fsm(ELITE_947)  # robots leave state 0 within a tick of any turn: its rwm never matters
-    steps = 400
-    trace = simulate(current, "foraging", 4, steps=steps).trace
-    draws = transition_draws("foraging", 4, steps)
+    steps, seed = 400, 6  # a seed on which state 2's walk length acts (the last line)
+    trace = simulate(current, "foraging", seed, steps=steps).trace
+    draws = transition_draws("foraging", seed, steps)
     for rwm in (1, 61, 100):
         walk = _with_param(current, 0, rwm)
         assert replay_variant(trace, current, walk, draws) is None
         replayed, simulated = replay_variant(trace, current, walk, draws, params=True), \
-            simulate(walk.fsm, "foraging", 4, steps=steps).trace
+            simulate(walk.fsm, "foraging", seed, steps=steps).trace
         assert_same_run(replayed, simulated)
         assert np.array_equal(replayed.turns, simulated.turns)  # how each turn ended, under the new length
     assert replay_variant(trace, current, _with_param(current, 2, 60), draws, params=True) is None  # it matters

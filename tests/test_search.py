@@ -734,3 +734,22 @@ def test_history_share_races_the_operators_with_the_best_record(tmp_path):
         checked += any(cands[i]["operator_gain"] is not None for i in chosen)
         raced |= {cands[i]["label"].split(":")[0] for i in e["chosen"]}
     assert checked
+
+
+def test_a_log_of_another_simulator_version_is_not_resumed(tmp_path):
+    """Runs of two simulator versions differ: a search written by another version (or by version 1, before the
+    log said) stops at once with one line instead of mixing its stored runs with new ones."""
+    from sim.version import SIMULATOR_VERSION
+
+    config = SearchConfig(**{**SMALL, "budget": 8, "test_runs": 0})
+    search(config, tmp_path)
+    path = tmp_path / "events.jsonl"
+    lines = path.read_text().splitlines()
+    start = json.loads(lines[0])
+    assert start["simulator"] == SIMULATOR_VERSION and read_config(tmp_path) == config
+    del start["simulator"]
+    path.write_text("\n".join([json.dumps(start), *lines[1:]]) + "\n")
+    with pytest.raises(PfsmError, match="simulator version 1, and this pfsm's is"):
+        read_config(tmp_path)
+    with pytest.raises(PfsmError, match="simulator version 1"):
+        search(config, tmp_path)

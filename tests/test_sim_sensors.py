@@ -32,20 +32,21 @@ def formula(d: float) -> float:
 
 @pytest.mark.parametrize("d", [0.0, 0.005, 0.01, 0.02, 0.03, 0.045])
 def test_proximity_wall_at_known_distance(d):
-    # heading -90 deg: the 90-degree sensor (index 2) looks straight at the +x wall
+    # sensor 2 (labelled 90 degrees) casts its ray at 101.25 degrees, as ARGoS's ring: turned by -101.25 degrees,
+    # it looks straight at the +x wall
     x = FACE - S.PROX_RING_RADIUS - d
-    sim = sim_at("aggregation", [x], [0.0], [-math.pi / 2])
+    sim = sim_at("aggregation", [x], [0.0], [-float(S.PROX_RAY_ANGLES[2])])
     assert sim.prox[0, 2] == pytest.approx(formula(d), abs=1e-9)
     ref = S.proximity(sim.world.z, sim.world.h, sim.walls, S.pair_distances(sim.world.z))
     assert ref[0, 2] == pytest.approx(formula(d), abs=1e-9)
-    assert sim.prox[0, 6] == 0.0  # the 270-degree sensor looks away from the wall
+    assert sim.prox[0, 6] == 0.0  # sensor 6 (labelled 270, its ray at 281.25 degrees) looks away from the wall
 
 
 def test_proximity_beyond_range_and_other_robot():
     sim = sim_at("aggregation", [0.0], [0.0], [0.0])
     assert np.all(sim.prox == 0.0)
-    # a robot 3 cm ahead of the 17-degree sensor's ray origin, on that ray
-    a = math.radians(17)
+    # a robot 3 cm ahead of sensor 0's ray origin, on its ray (at 11.25 degrees; the reading is labelled 17)
+    a = float(S.PROX_RAY_ANGLES[0])
     centre = (S.PROX_RING_RADIUS + 0.03 + S.ROBOT_RADIUS) * np.array([math.cos(a), math.sin(a)])
     sim = sim_at("aggregation", [0.0, centre[0]], [0.0, centre[1]], [0.0, 0.0])
     assert sim.prox[0, 0] == pytest.approx(formula(0.03), abs=1e-9)
@@ -196,3 +197,19 @@ def test_kernel_matches_numpy_reference(mission):
         np.testing.assert_array_equal(sim.neighbours, received.sum(axis=1))
         v = S.rab_vector(z, h, dist, received)
         np.testing.assert_allclose(sim.rab_vector[:, 0] + 1j * sim.rab_vector[:, 1], v, atol=1e-9)
+
+
+def test_proximity_rays_are_argos_ring_and_readings_keep_their_labels():
+    """argos3-epuck's epuck_entity.cpp: AddSensorRing(..., start angle pi / 16, ..., 8 sensors): rays at
+    11.25 + 45 k degrees; the readings' angles (ci_epuck_proximity_sensor.cpp: PI / 10.5884 = 17 degrees, ...)
+    stay those the controller sums over."""
+    np.testing.assert_allclose(np.degrees(S.PROX_RAY_ANGLES), 11.25 + 45.0 * np.arange(8))
+    np.testing.assert_allclose(np.degrees(S.SENSOR_ANGLES), [17, 50, 90, 150, 210, 270, 310, 343])
+    assert math.degrees(math.pi / 10.5884) == pytest.approx(17.0, abs=0.01)
+    # a robot straight ahead, 2 cm from the ray origins: the ring's ray 0 (11.25 degrees) hits it and its ray 7
+    # (-33.75) passes by; rays at the labels (+-17 degrees) would both hit it, rays 0 and 7
+    sim = sim_at("aggregation", [0.0, S.PROX_RING_RADIUS + 0.02 + S.ROBOT_RADIUS], [0.0, 0.0], [0.0, 0.0])
+    seen = np.flatnonzero(sim.prox[0] > 0)
+    ref = S.proximity(sim.world.z, sim.world.h, sim.walls, S.pair_distances(sim.world.z))
+    np.testing.assert_allclose(sim.prox[0], ref[0], atol=1e-12)
+    assert seen.tolist() == [0]

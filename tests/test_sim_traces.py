@@ -175,17 +175,25 @@ def test_simulations_in_threads_are_safe_and_identical():
 
 
 def test_statistics_match_argos_trace_of_fsm_455():
-    """Our traces of FSM 455 in foraging look like ARGoS's: state occupancy, neighbours, ground, score."""
+    """Our traces of FSM 455 in foraging look like ARGoS's: state occupancy, neighbours, ground, score.
+
+    The median over 6 runs: FSM 455 has a rarer mode in which the swarm stays in attraction (state 0)
+    for half the run and scores about 28 (1 of pfsm's seeds 0..5); ARGoS's one run is of the usual mode."""
     from sim.trace import load_automode_history
 
     argos = load_automode_history(DATA / "argos_455_seed1_objlog.txt.gz")
-    ours = run_many(argos.fsm, "foraging", derive_seeds(0, 2))
+    ours = run_many(argos.fsm, "foraging", derive_seeds(0, 6))
 
     def stats(t):
         return (np.bincount(t.state.ravel(), minlength=5) / t.state.size, t.neighbours.mean(),
                 np.bincount(t.ground.ravel(), minlength=3) / t.ground.size, (t.fired >= 0).sum() / t.checked.sum())
 
-    (occ_a, n_a, g_a, f_a), (occ_o, n_o, g_o, f_o) = stats(argos), stats(ours)
+    per_run = [stats(ours.run(k)) for k in range(ours.runs)]
+    occ_a, n_a, g_a, f_a = stats(argos)
+    occ_o = np.median([s[0] for s in per_run], axis=0)
+    n_o = float(np.median([s[1] for s in per_run]))
+    g_o = np.median([s[2] for s in per_run], axis=0)
+    f_o = float(np.median([s[3] for s in per_run]))
     np.testing.assert_allclose(occ_o, occ_a, atol=0.03)
     assert n_o == pytest.approx(n_a, rel=0.15)
     np.testing.assert_allclose(g_o, g_a, atol=0.02)
