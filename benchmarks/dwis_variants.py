@@ -84,7 +84,7 @@ from benchmarks import p_k_replicates as pkr  # noqa: E402
 from benchmarks import thesis_experiments as te  # noqa: E402
 from estimators import group_bootstrap_interval, within_spearman  # noqa: E402
 from estimators._core import Neighbourhood  # noqa: E402
-from optimizer.search import RunStore  # noqa: E402
+from optimizer.run_store import RunStore  # noqa: E402
 from sim import derive_seeds  # noqa: E402
 from sim.errors import PfsmError  # noqa: E402
 from sim.fsm import parse_fsm  # noqa: E402

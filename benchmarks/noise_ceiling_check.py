@@ -28,7 +28,7 @@ sys.path.insert(0, str(ROOT))
 
 from estimators import denoised_means  # noqa: E402
 from estimators.metrics import spearman_rows  # noqa: E402
-from optimizer.search import RunStore  # noqa: E402
+from optimizer.run_store import RunStore  # noqa: E402
 from sim import derive_seeds  # noqa: E402
 
 SPLITS = 200  # random halvings of the seeds per base

@@ -1,7 +1,7 @@
 """Which of a neighbourhood's candidates should the search race? Every candidate measured, every rule replayed.
 
 The search ranks each neighbourhood's *visible* candidates by D_WIS and fills the rest of its
-top-k with *invisible* ones at random (optimizer.search, `_select`). From random starts, the logs
+top-k with *invisible* ones at random (optimizer.loop, `_select`). From random starts, the logs
 of benchmarks/search_efficiency.py show the ranked visible picks measuring worse than the
 visible candidates at large (benchmarks/ranker_in_search.py, section 1): this probe measures why,
 and which selection rule buys the most.
@@ -41,9 +41,10 @@ from pathlib import Path
 import numpy as np
 from scipy.stats import spearmanr
 
+from optimizer.config import RANK_BY  # noqa: E402
 from optimizer.evidence import FLAT, INVISIBLE, VISIBLE, judge, predict_visible
 from optimizer.mutations import MutationContext, neighbourhood, observation_counts, operator_of, transition_activity
-from optimizer.search import RANK_BY, ranked_in_turns, slot_counts
+from optimizer.ranking import ranked_in_turns, slot_counts
 from sim.engine import transition_draws
 from sim.fsm import parse_fsm
 from sim.replay import replay_variant

@@ -1,12 +1,12 @@
 """Does the design loop design? Best-so-far *test* score against simulation runs spent, per search arm.
 
 Every search is a run directory under --runs-dir (default benchmarks/runs/search_efficiency) that
-`optimizer.search.search` resumes: a killed benchmark continues where it stopped and never
+`optimizer.search` resumes: a killed benchmark continues where it stopped and never
 recomputes a completed run. Searches are run seed by seed across the arms, so a partial benchmark
 covers every arm. The score that selected an FSM is biased (winner's curse), so every curve is
 the search's own best-so-far FSM at each checkpoint (what it would return if stopped there,
 replayed from its log by `search_trajectory`), measured on the 30 fresh test seeds of
-`optimizer.search.fresh_seeds` (the same for every arm and disjoint from every search seed);
+`optimizer.fresh_seeds` (the same for every arm and disjoint from every search seed);
 test runs are cached in --runs-dir/test_scores.jsonl. Each finished search's trajectory and test
 curve also go to the committed benchmarks/results/search_efficiency_<scale>_searches.jsonl
 (`SearchRecords`), from which the tables and figures are built: the run directories are ignored by
@@ -74,7 +74,7 @@ from typing import Any
 
 import numpy as np
 
-from optimizer.search import SearchConfig, fresh_seeds, search
+from optimizer import SearchConfig, fresh_seeds, search
 from sim import SimJob, run_job
 from sim.missions import get_mission
 from sim.version import SIMULATOR_VERSION
@@ -138,7 +138,7 @@ RANKER_OPTIONS = {arm: {**PREVIOUS_MIX, **options} for arm, options in RANKER_OP
 # "<arm>-v1" (their run directories and results).
 V1_LOOP = {"rank_by": "ei", "progress": "accepted", "restart_designs": 1, "replay": False}
 # The loop of the second full run (up to commit 2e6ea6e): every candidate's runs simulated, none read off
-# the current's traces (optimizer.search's `replay`).
+# the current's traces (optimizer.loop's `replay`).
 V2_LOOP = {"replay": False}
 RANKER_OPTIONS |= ({f"{arm}-v1": {**V1_LOOP, **options} for arm, options in RANKER_OPTIONS.items()}
                    | {f"{arm}-v2": {**V2_LOOP, **options} for arm, options in RANKER_OPTIONS.items()})
@@ -271,7 +271,7 @@ class SearchRecords:
 def search_trajectory(out: Path) -> list[tuple[int, str]]:
     """(runs spent, best-so-far FSM) at every change of the search's own best, replayed from its log.
 
-    As `optimizer.search` keeps it: the start (the initial FSM, or the population winner measured
+    As `optimizer.loop` keeps it: the start (the initial FSM, or the population winner measured
     again on fresh seeds), then every new current whose mean beats the best: an improvement by its
     mean on the fresh seeds of the next epoch (its `baseline`, when the budget allowed one), a
     sideways move by its race mean. Restart points never become the best on their own. The change

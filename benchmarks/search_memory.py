@@ -18,7 +18,7 @@ import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
-from optimizer.search import SearchConfig, search
+from optimizer import SearchConfig, search
 
 
 def rss_mib() -> float:

@@ -48,16 +48,16 @@ from benchmarks import dwis_variants as dv  # noqa: E402
 from benchmarks import p_k_replicates as pr  # noqa: E402
 from benchmarks import thesis_experiments as te  # noqa: E402
 from estimators.metrics import _random_top_k_weights  # noqa: E402
-from optimizer.search import ranked_in_turns  # noqa: E402
+from optimizer.ranking import ranked_in_turns  # noqa: E402
 from sim.errors import PfsmError  # noqa: E402
 from sim.fsm import parse_fsm  # noqa: E402
 
 FIELDS = ("replicate", "base", "target", "delta", "p_improve", "lower", "upper", "flat")
-#: rule name -> the search's `--rank-by` keys (optimizer.search.RANK_BY), taken in turns when several
+#: rule name -> the search's `--rank-by` keys (optimizer.config.RANK_BY), taken in turns when several
 RULES = {"point": ["estimate"], "p-improve": ["p-improve"], "spread": ["spread"], "lcb": ["lcb"],
          "p-improve+spread": ["p-improve", "spread"]}
 NEUTRAL = {"delta": 0.0, "p_improve": 0.5, "lower": 0.0, "upper": 0.0}  # a flat target's fields, for ranking
-PRIMARY = "p-improve+spread"  # the search's default (optimizer.search.SearchConfig.rank_by)
+PRIMARY = "p-improve+spread"  # the search's default (optimizer.SearchConfig.rank_by)
 
 
 def improvement_rows(report: Path, replicate: int, mission: str, runs_root: Path) -> list[dict]:
@@ -128,7 +128,7 @@ def p_k_of_order(j0: float, measured: np.ndarray, order: list[int], tied: np.nda
 
 def p3_with_rules(rows: list[dict]) -> list[dict[str, list[float]]]:
     """`thesis_experiments.p_k_by_neighbourhood` at k = 3, each neighbourhood's dict with every rule of RULES
-    added: its order as `optimizer.search.ranked_in_turns` takes the targets (the search's slots)."""
+    added: its order as `optimizer.ranking.ranked_in_turns` takes the targets (the search's slots)."""
     per = te.p_k_by_neighbourhood(rows, (pr.K,))
     bases = [b for b in dict.fromkeys(r["base"] for r in rows)
              if next(r for r in rows if r["base"] == b)["base_mean"] > 0]  # as p_k_by_neighbourhood skips

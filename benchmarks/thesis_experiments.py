@@ -8,7 +8,7 @@ re-routed or re-conditioned transitions), 4 per kind; every target measured on t
 interval (ci=True) and ESS. Local search: 10 bases x 30 neighbours drawn as the search draws them;
 p_k(N), k = 1..4, against the random and the perfect ranking.
 
-Every run goes through `optimizer.search.RunStore` in benchmarks/runs/thesis/<scale>/<mission>/
+Every run goes through `optimizer.run_store.RunStore` in benchmarks/runs/thesis/<scale>/<mission>/
 (traces for the bases, scores only for the targets): a killed experiment loses no completed run, and
 running it again continues. The bases and targets are built once (deterministic given --seed) and
 stored there (targets-<experiment>.json); `--report-only` rebuilds the report without simulating,
@@ -72,7 +72,7 @@ from estimators import (  # noqa: E402
 )
 from optimizer.experiments import PredictionResult, make_targets, prediction_experiment  # noqa: E402
 from optimizer.mutations import operator_of  # noqa: E402
-from optimizer.search import RunStore  # noqa: E402
+from optimizer.run_store import RunStore  # noqa: E402
 from sim import SimJob, derive_seeds, run_job  # noqa: E402
 from sim.errors import PfsmError  # noqa: E402
 from sim.fsm import Variant, emit_fsm, parse_fsm  # noqa: E402

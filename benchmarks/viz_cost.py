@@ -22,7 +22,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))  # run from a checkout without relying on the editable install
 
-from optimizer.search import SearchConfig, search  # noqa: E402
+from optimizer import SearchConfig, search  # noqa: E402
 from sim import simulate  # noqa: E402
 
 FSM = ("--nstates 3 --s0 0 --rwm0 20 --n0 2 --n0x0 0 --c0x0 0 --p0x0 0.8 --n0x1 1 --c0x1 5 --p0x1 0.02 "

@@ -3,7 +3,7 @@
 The test is a one-sided paired t-test on the seeds both FSMs share (common random numbers make
 the pairing meaningful): H0 "the candidate is at least as good", dropped when p < alpha. With
 zero spread of the differences the sign decides (all equal and negative: p = 0). Racing only
-ever drops; a candidate is accepted only after all `--runs` seeds (see optimizer.search).
+ever drops; a candidate is accepted only after all `--runs` seeds (see optimizer.loop).
 """
 
 from __future__ import annotations

@@ -41,7 +41,7 @@ def test_table_with_a_target_starting_with_dashes(capsys, npz):
 
 def test_json_output(capsys, npz):
     code, out, _ = run(capsys, "estimate", "--traces", npz, "--target", PI, "--target", B, "--remove-state",
-                       "1", "-e", "pdis", "-e", "ois", "--ci", "--n-boot", "20", "--json", "-o", "window=10")
+                       "1", "-e", "pdis", "-e", "ois", "--ci", "--n-boot", "20", "--json", "-O", "window=10")
     assert code == 0
     data = json.loads(out)
     assert data["runs"] == 4 and data["robots"] == 3 and data["steps"] == 80
@@ -75,9 +75,9 @@ def test_list(capsys):
 
 @pytest.mark.parametrize("args, message", [
     (["-e", "nope"], "unknown"),
-    (["-o", "gamma=0.5", "-e", "pdis"], "none of the estimators pdis takes it"),
-    (["-o", "gamma"], "KEY=VALUE"),
-    (["-o", "gamma=5", "--target", B], "gamma=5"),
+    (["-O", "gamma=0.5", "-e", "pdis"], "none of the estimators pdis takes it"),
+    (["-O", "gamma"], "KEY=VALUE"),
+    (["-O", "gamma=5", "--target", B], "gamma=5"),
     (["--target", "--nstates 1 --s0 1"], "give state removals with --remove-state"),
     (["--target", "--nstates 2 --s0 9"], "target 1: --s0"),
     ([], "no target"),

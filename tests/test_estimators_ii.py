@@ -372,7 +372,7 @@ TINY = dict(mission="aggregation", budget=30, top_k=2, neighbours=5, runs=3, ste
 def test_search_ranks_by_the_lower_bound(tmp_path, name):
     import json
 
-    from optimizer.search import SearchConfig, search
+    from optimizer import SearchConfig, search
 
     search(SearchConfig(**TINY, estimator=name, estimator_options={"n_boot": 50}), tmp_path)
     log = [json.loads(line) for line in (tmp_path / "events.jsonl").read_text().splitlines()]
@@ -396,8 +396,8 @@ def test_cli_search_rank_by_lcb(tmp_path, capsys):
 
     with pytest.raises(SystemExit) as info:
         main(["search", "--mission", "aggregation", "--budget", "9", "--runs", "3", "--steps", "60", "--robots", "6",
-              "--neighbours", "4", "--top-k", "2", "--estimator", "mis", "--rank-by", "lcb", "-o", "n_boot=30",
-              "-o", "tail=5", "--out", str(tmp_path / "run"), "--json"])
+              "--neighbours", "4", "--top-k", "2", "--estimator", "mis", "--rank-by", "lcb", "-O", "n_boot=30",
+              "-O", "tail=5", "--out", str(tmp_path / "run"), "--json"])
     assert info.value.code in (0, None)
     assert json.loads(capsys.readouterr().out)["estimator"] == "mis"
     log = [json.loads(line) for line in (tmp_path / "run" / "events.jsonl").read_text().splitlines()]
@@ -408,7 +408,7 @@ def test_search_ranks_by_the_spread_of_the_predicted_gain(tmp_path):
     """`--rank-by spread`: the visible slots take the widest bootstrap intervals of delta (the log holds both ends)."""
     import json
 
-    from optimizer.search import SearchConfig, search
+    from optimizer import SearchConfig, search
 
     search(SearchConfig(**{**TINY, "rank_by": "spread"}, estimator="dwis", estimator_options={"n_boot": 50}),
            tmp_path)

@@ -16,18 +16,11 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
+from optimizer.config import TEST_MASTER, SearchConfig, fresh_seeds
+from optimizer.event_log import EventLog, read_config
+from optimizer.loop import _Entry, _Search, search
 from optimizer.racing import paired_worse_p, race_stages
-from optimizer.search import (
-    TEST_MASTER,
-    EventLog,
-    RunStore,
-    SearchConfig,
-    _Entry,
-    _Search,
-    fresh_seeds,
-    read_config,
-    search,
-)
+from optimizer.run_store import RunStore
 from sim import SimJob, derive_seeds, run_job
 from sim.errors import PfsmError
 from sim.fsm import parse_fsm
@@ -186,7 +179,7 @@ def test_with_replay_params_a_parameter_the_robots_cannot_tell_is_a_twin(tmp_pat
 
 def test_the_neighbourhood_sees_where_the_current_s_robots_were(tmp_path, monkeypatch):
     """The cued mix (the default) draws entries from the current's observations on the search's seeds."""
-    import optimizer.search as search_module
+    import optimizer.loop as search_module
     from optimizer.mutations import observation_counts
     from sim.runner import run_many
 
@@ -480,7 +473,7 @@ def test_slots_rank_visible_candidates_by_rank_by_and_keep_a_share_for_the_invis
 
 
 def test_a_log_written_before_an_option_existed_resumes_as_it_ran(tmp_path):
-    from optimizer.search import ADDED_FIELDS
+    from optimizer.event_log import ADDED_FIELDS
 
     search(SearchConfig(**{**SMALL, "budget": 8, "test_runs": 0}), tmp_path)
     path = tmp_path / "events.jsonl"
@@ -641,7 +634,7 @@ def test_progress_rule_is_checked():
 def test_ranked_slots_take_turns_between_keys():
     """`--rank-by p-improve+spread`: the first ranked slot is the best by p_improve, the second the widest interval
     of those left, and so on; one key is a plain ranking, ties broken by the point delta."""
-    from optimizer.search import ranked_in_turns
+    from optimizer.ranking import ranked_in_turns
 
     info = [{"delta": 0.0, "p_improve": 0.9, "lower": -1.0, "upper": 1.0},  # best p_improve, spread 2
             {"delta": 1.0, "p_improve": 0.8, "lower": -5.0, "upper": 5.0},  # 2nd p_improve, widest (10)
@@ -661,7 +654,7 @@ def test_ranked_slots_take_turns_between_keys():
 def test_per_operator_order_gives_the_operators_turns(operators, seed):
     """`--invisible-ranker per-operator`: a permutation of the pool in which every turn takes one candidate of each
     operator that still has one, so any prefix holds each operator at most once more than any other still present."""
-    from optimizer.search import per_operator_order
+    from optimizer.ranking import per_operator_order
 
     pool = list(range(100, 100 + len(operators)))
     order = per_operator_order(pool, operators, np.random.default_rng(seed))
@@ -698,7 +691,7 @@ def test_per_operator_share_races_distinct_operators(tmp_path):
        st.integers(0, 2**32 - 1))
 def test_history_order_puts_untried_operators_first_then_the_best_mean_gain(operators, gains, seed):
     """`--invisible-ranker history`: a permutation of the pool, untried operators first, then by mean gain."""
-    from optimizer.search import history_order
+    from optimizer.ranking import history_order
 
     pool = list(range(100, 100 + len(operators)))
     order = history_order(pool, operators, {o: float(np.mean(g)) for o, g in gains.items()},

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from benchmarks.search_efficiency import search_trajectory
-from optimizer.search import SearchConfig, search
+from optimizer import SearchConfig, search
 from sim.fsm import emit_fsm, parse_fsm
 
 # tiny but real (as tests/test_search.py's SMALL), long enough for improvements, sideways moves and restarts

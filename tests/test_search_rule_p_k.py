@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 
 from benchmarks import search_rule_p_k as srp
 from estimators import p_k
-from optimizer.search import ranked_in_turns
+from optimizer.ranking import ranked_in_turns
 
 
 def test_p_k_of_an_order_takes_a_random_subset_of_the_tied_group_in_expectation():

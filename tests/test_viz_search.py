@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+from optimizer import SearchConfig, search
 from optimizer.cli import app
-from optimizer.search import SearchConfig, search
 from sim.trace import TraceSet
 from tests.rrd_reader import load_blueprint, load_rrd
 from tests.test_viz import FSM3, hand_trace, shown_entities

@@ -1,4 +1,4 @@
-"""A search as a rerun recording, fed by the search's event dicts (`optimizer.search.search(on_event=...)`).
+"""A search as a rerun recording, fed by the search's event dicts (`optimizer.search(on_event=...)`).
 
 Timelines: `simulations` (runs charged to the budget so far) and `iteration`. Entity paths:
 
@@ -59,7 +59,7 @@ _OLD, _NEW = (110, 150, 200), (255, 140, 0)
 
 
 def _track_record(event: dict[str, Any]) -> str:
-    """The ranker's Spearman in this search (optimizer.search.SearchResult), a paragraph; empty without one."""
+    """The ranker's Spearman in this search (optimizer.SearchResult), a paragraph; empty without one."""
     n = event.get("ranker_candidates", 0)
     if not n:
         return ""

@@ -2,19 +2,20 @@
 
 from __future__ import annotations
 
-import contextlib
 import json
-import multiprocessing
 import os
 import sys
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
 from rich.console import Console
 
+from optimizer.executors import make_executor
 from sim.errors import FSMError, PfsmError
 from sim.fsm import FSM, parse_fsm
+
+__all__ = ["MISSION_HELP", "STEPS_HELP", "console", "err_console", "make_executor", "parse_key_value", "print_json",
+           "read_fsm_file", "read_fsm_lines"]
 
 # Piped output (no terminal, no COLUMNS) gets wide lines rather than rich's 80 columns.
 _WIDTH = None if sys.stdout.isatty() or "COLUMNS" in os.environ else 160
@@ -77,29 +78,3 @@ def read_fsm_file(path: Path, **parse_options: Any) -> list[tuple[str, FSM]]:
     if errors:
         raise FSMError(errors[0])
     return fsms
-
-
-@contextlib.contextmanager
-def make_executor(workers: int, scheduler: str | None):
-    """None (serial) for one worker, a process pool for several, a Dask cluster's executor for --scheduler."""
-    if scheduler is not None:
-        try:
-            from distributed import Client
-        except ImportError:
-            raise PfsmError("--scheduler needs Dask: pip install 'pfsm[dask]'") from None
-        try:
-            client = Client(scheduler, timeout=10)
-        except OSError as exc:
-            raise PfsmError(f"--scheduler {scheduler}: cannot connect ({exc})") from None
-        try:
-            yield client.get_executor()
-        finally:
-            client.close()
-    elif workers > 1:
-        # forkserver: workers start from a clean process, safe with the progress display's threads
-        with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("forkserver")) as pool:
-            yield pool
-    elif workers < 1:
-        raise PfsmError(f"--workers must be at least 1, got {workers}")
-    else:
-        yield None

@@ -58,13 +58,13 @@ def estimate(
                                                      "state K removed (repeatable).")] = None,
     estimator: Annotated[list[str] | None, typer.Option("--estimator", "-e", help="Estimator name "
                                                         "(repeatable); see --list.")] = None,
-    option: Annotated[list[str] | None, typer.Option("--option", "-o", help="Estimator option KEY=VALUE "
+    option: Annotated[list[str] | None, typer.Option("--option", "-O", help="Estimator option KEY=VALUE "
                                                      "(repeatable), given to the estimators that take it.")]
     = None,
     ci: Annotated[bool, typer.Option("--ci", help="Bootstrap intervals over whole runs.")] = False,
     n_boot: Annotated[int, typer.Option("--n-boot", help="Bootstrap resamples.")] = 200,
-    seed: Annotated[int, typer.Option("--seed", help="Bootstrap seed.")] = 0,
-    mission: Annotated[str | None, typer.Option("--mission", help="Mission of an AutoMoDe history "
+    seed: Annotated[int, typer.Option("--seed", "-s", help="Bootstrap seed.")] = 0,
+    mission: Annotated[str | None, typer.Option("--mission", "-m", help="Mission of an AutoMoDe history "
                                                 "(default foraging).")] = None,
     allow_partial: Annotated[bool, typer.Option("--allow-partial", help="Accept an AutoMoDe history shorter "
                                                 "than ARGoS declared.")] = False,

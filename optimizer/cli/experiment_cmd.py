@@ -18,6 +18,7 @@ from optimizer.cli._common import (
     print_json,
     read_fsm_file,
 )
+from optimizer.executors import default_workers
 from optimizer.experiments import TARGET_KINDS, PredictionResult, prediction_experiment
 from sim.errors import PfsmError
 from sim.fsm import FSM, parse_fsm
@@ -78,11 +79,13 @@ _BaseFile = Annotated[Path | None, typer.Option(help="File of FSMs, one per line
 _Line = Annotated[int, typer.Option(help="Which line of --base-file (1-based).")]
 _Est = Annotated[list[str], typer.Option("--estimator", "-e", help="Estimator(s) to judge; repeat the option.")]
 _Mission = Annotated[str, typer.Option("--mission", "-m", help=MISSION_HELP)]
-_Runs = Annotated[int, typer.Option(help="Runs per FSM (same seeds for all).")]
-_Seed = Annotated[int, typer.Option(help="Master seed.")]
+_Runs = Annotated[int, typer.Option("--runs", "-n", help="Runs per FSM (same seeds for all).")]
+_Seed = Annotated[int, typer.Option("--seed", "-s", help="Master seed.")]
 _Steps = Annotated[int | None, typer.Option(help=STEPS_HELP, show_default=False)]
 _Robots = Annotated[int, typer.Option(help="Robots per run.")]
-_Workers = Annotated[int, typer.Option("--workers", "-j", help="Local worker processes.")]
+_CORES = default_workers()
+_Workers = Annotated[int, typer.Option("--workers", "-j", help="Local worker processes (default: this machine's "
+                                       "cores).", show_default=False)]
 _Scheduler = Annotated[str | None, typer.Option(help="Dask scheduler address.")]
 _Json = Annotated[bool, typer.Option("--json", help="Print JSON.")]
 
@@ -92,7 +95,7 @@ def prediction(
     kind: Annotated[str, typer.Option(help=f"Targets: {', '.join(TARGET_KINDS)}.")] = "params-mild",
     targets: Annotated[int, typer.Option(help="Number of targets (removal: every state).")] = 20,
     estimator: _Est = ["dwis"],  # noqa: B006 (typer needs a list default)
-    runs: _Runs = 30, seed: _Seed = 0, steps: _Steps = None, robots: _Robots = 20, workers: _Workers = 1,
+    runs: _Runs = 30, seed: _Seed = 0, steps: _Steps = None, robots: _Robots = 20, workers: _Workers = _CORES,
     scheduler: _Scheduler = None, as_json: _Json = False,
 ) -> None:
     """Prediction quality: NSE, Pearson, Spearman of each estimator on targets of one kind."""
@@ -106,7 +109,7 @@ def local_search(
     mission: _Mission = "foraging", base: _Base = None, base_file: _BaseFile = None, line: _Line = 1,
     neighbours: Annotated[int, typer.Option(help="Neighbourhood size.")] = 30,
     estimator: _Est = ["dwis"],  # noqa: B006
-    runs: _Runs = 30, seed: _Seed = 0, steps: _Steps = None, robots: _Robots = 20, workers: _Workers = 1,
+    runs: _Runs = 30, seed: _Seed = 0, steps: _Steps = None, robots: _Robots = 20, workers: _Workers = _CORES,
     scheduler: _Scheduler = None, as_json: _Json = False,
 ) -> None:
     """The thesis's local-search protocol: p_k(N) of each estimator's ranking of a measured neighbourhood."""

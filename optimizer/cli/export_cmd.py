@@ -18,7 +18,7 @@ from sim.errors import PfsmError
 def argos(
     mission: Annotated[str, typer.Option("--mission", "-m", help=MISSION_HELP)],
     output: Annotated[Path | None, typer.Option(
-        "--output", "-o", help="Write the .argos file here (default: stdout).")] = None,
+        "--out", "-o", "--output", help="Write the .argos file here (default: stdout).")] = None,
     steps: Annotated[int | None, typer.Option(
         "--steps", help="Run length in control steps, one ARGoS tick each (default: the mission's run length, "
         "sim.engine.DEFAULT_STEPS: 2500 = 250 s for Vanilla's missions and shelter, 1200 = 120 s for aac, cfa, lcn "
@@ -27,7 +27,7 @@ def argos(
         "--robots", help="Number of e-pucks, named so that their AutoMoDe ids are 1..N (default: "
         "sim.engine.DEFAULT_ROBOTS: 20).", show_default=False)] = None,
     seed: Annotated[int | None, typer.Option(
-        "--seed", help="ARGoS random_seed (0: ARGoS takes one from the clock); automode_main's own "
+        "--seed", "-s", help="ARGoS random_seed (0: ARGoS takes one from the clock); automode_main's own "
         "--seed overrides it (default: 1).", show_default=False)] = None,
     loop_functions_dir: Annotated[str | None, typer.Option(
         "--loop-functions-dir", help="The loop-functions folder of an experiments-loop-functions build; a "

@@ -60,7 +60,8 @@ def _fsm_table(fsm: FSM) -> Table:
 
 def check(
     text: Annotated[str | None, typer.Argument(help="An AutoMoDe --fsm-config string (quote it).")] = None,
-    file: Annotated[Path | None, typer.Option("--file", "-f", help="A file with one FSM per line.")] = None,
+    file: Annotated[Path | None, typer.Option("--fsm-file", "-f", "--file", help="A file with one FSM per line.")]
+    = None,
     strict: Annotated[bool, typer.Option(help="Enforce the irace domain of Vanilla/Chocolate (<= 4 states).")]
     = False,
     as_json: Annotated[bool, typer.Option("--json", help="Print JSON instead of tables.")] = False,

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable
+from concurrent.futures import Executor
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -29,14 +30,20 @@ from optimizer.cli._common import (
     parse_key_value,
     print_json,
 )
-from optimizer.cli._viz import SEARCH_APPLICATION_ID, ConnectOption, RrdOption, SpawnOption, chain, cli_recording
+from optimizer.cli._viz import SEARCH_APPLICATION_ID, ConnectOption, SpawnOption, chain, cli_recording
+from optimizer.config import SearchConfig, fresh_seeds
+from optimizer.event_log import read_config
+from optimizer.executors import default_workers
+from optimizer.loop import search
 from optimizer.mutations import MIXES
-from optimizer.search import SearchConfig, read_config, search
-from sim.errors import PfsmError
+from sim.errors import FSMError, PfsmError
+from sim.fsm import FSM, emit_fsm, parse_fsm
 from sim.missions import get_mission
 
 _CONFIG_FIELDS = {f.name for f in dataclasses.fields(SearchConfig)}
 _D = {f.name: f.default for f in dataclasses.fields(SearchConfig)}  # the CLI's defaults are the config's
+# help panels: the first (unnamed) one holds what a user needs first; the loop's knobs are grouped below it
+LOOP, RANKING, REPLAY, SIMULATION, REPORT = "Loop", "Ranking", "Replay", "Simulation", "Report"
 
 
 class _RunsPerSecond(ProgressColumn):
@@ -80,88 +87,108 @@ class _LiveProgress:
 def search_command(
     ctx: typer.Context,
     mission: Annotated[str, typer.Option("--mission", "-m", help=MISSION_HELP)] = _D["mission"],
-    budget: Annotated[int, typer.Option(help="Simulation runs the search may spend (the test runs are extra).")]
-    = _D["budget"],
-    top_k: Annotated[int, typer.Option("--top-k", help="Candidates simulated per iteration.")] = _D["top_k"],
-    neighbours: Annotated[int, typer.Option(help="Neighbourhood size per iteration.")] = _D["neighbours"],
-    runs: Annotated[int, typer.Option(help="Seeds an FSM is measured on before it can be accepted (same seeds "
-                                      "for all).")] = _D["runs"],
-    estimator: Annotated[str, typer.Option(help="Estimator name, or random / all / oracle.")] = _D["estimator"],
-    rank_by: Annotated[str, typer.Option("--rank-by", help="Visible candidates by predicted gain over the current: "
-                                         "estimate (point delta), ei (expected gain), p-improve, lcb (lower bound), "
-                                         "spread (width of its interval: the changes most likely to differ); "
-                                         "several joined by + take the ranked slots in turns.")]
-    = _D["rank_by"],
-    invisible_slots: Annotated[int, typer.Option("--invisible-slots", help="Top-k slots kept for candidates the "
-                                                 "estimator cannot see (behaviour changes, new states).")]
-    = _D["invisible_slots"],
-    invisible_ranker: Annotated[str, typer.Option("--invisible-ranker", help="random; per-operator (the slots "
-                                                  "go to the operators in turn, a random candidate of each); "
-                                                  "history (by their operator's mean gain on this search's races "
-                                                  "so far, operators not raced yet first); or an estimator that "
-                                                  "sees them (model).")] = _D["invisible_ranker"],
-    share_pool: Annotated[str, typer.Option("--share-pool", help="Where the --invisible-slots draw from: invisible "
-                                            "(candidates the estimator cannot see) or open (at random over every "
-                                            "candidate the ranked slots left).")] = _D["share_pool"],
-    race_first: Annotated[int, typer.Option("--race-first", help="Seeds of a race's first stage (then x2.5 up to "
-                                            "--runs); 0: no racing.")] = _D["race_first"],
-    race_alpha: Annotated[float, typer.Option("--race-alpha", help="Level of the one-sided paired t-test "
-                                              "that drops a raced candidate (0.5: as soon as it is behind).")]
-    = _D["race_alpha"],
-    accept_alpha: Annotated[float, typer.Option("--accept-alpha", help="Level of the one-sided paired t-test a "
-                                                "race winner must pass to count as an improvement (1: any higher "
-                                                "mean).")] = _D["accept_alpha"],
-    population: Annotated[int, typer.Option(help="Random designs raced for the start (without --initial).")]
-    = _D["population"],
-    sideways: Annotated[int, typer.Option(help="Most consecutive sideways moves (equal mean) off a plateau.")]
-    = _D["sideways"],
-    restart_designs: Annotated[int, typer.Option("--restart-designs", help="Perturbations of the best raced for "
-                                                 "a restart point.")] = _D["restart_designs"],
-    diversify: Annotated[int, typer.Option(help="Restarts 1, 1 + N, 1 + 2N, ... start from a race among "
-                                           "--population new random designs instead of perturbations of the "
-                                           "best (0: never).")] = _D["diversify"],
-    rebaseline: Annotated[bool, typer.Option(help="Measure each new current again on fresh seeds (its selecting "
-                                             "seeds flatter it).")] = _D["rebaseline"],
-    replay: Annotated[bool, typer.Option(help="Read a candidate's run off the current's trace where it provably "
-                                         "makes the same decisions (no simulation, no budget); a candidate "
-                                         "that is the current on every seed is not raced.")] = _D["replay"],
-    replay_params: Annotated[bool, typer.Option(help="With --replay, also read off the "
-                                                "current's trace a candidate whose changed parameters could "
-                                                "not act on that seed (same simulated module, or never used "
-                                                "there).")] = _D["replay_params"],
-    drop_copies: Annotated[bool, typer.Option(help="Drop a raced candidate once its runs on every seed so far are "
-                                              "the current's, bit for bit.")] = _D["drop_copies"],
-    finalists: Annotated[int, typer.Option(help="At the end, measure this many of the best currents and the "
-                                           "start on 2 x --runs new seeds and return the best there (0: the "
-                                           "best fresh-seed mean).")] = _D["finalists"],
-    test_runs: Annotated[int, typer.Option("--test-runs", help="Fresh seeds for the final score of the start and "
-                                           "the best (not in the budget); 0: none.")] = _D["test_runs"],
-    seed: Annotated[int, typer.Option(help="Master seed: same seed, same search.")] = _D["seed"],
-    workers: Annotated[int, typer.Option("--workers", "-j", help="Local worker processes.")] = 1,
-    steps: Annotated[int | None, typer.Option(help=STEPS_HELP, show_default=False)] = _D["steps"],
-    robots: Annotated[int, typer.Option(help="Robots per run.")] = _D["robots"],
-    option: Annotated[list[str] | None, typer.Option("--option", "-o", help="Estimator option KEY=VALUE "
-                                                     "(repeat), e.g. -o gamma=0.95")] = None,
-    mix: Annotated[str, typer.Option(help=f"Mutation operator mix: {', '.join(MIXES)}.")]
-    = _D["mix"],
-    max_states: Annotated[int, typer.Option("--max-states", help="Most states a design may have.")] = _D["max_states"],
-    patience: Annotated[int, typer.Option(help="Stop (or restart) after this many iterations without progress; "
-                                               "0: never.")] = _D["patience"],
-    progress: Annotated[str, typer.Option(help="What --patience counts as progress: fresh (a new current whose "
-                                               "fresh-seed mean beats every earlier one of its climb) or accepted "
-                                               "(any accepted improvement).")] = _D["progress"],
-    restart: Annotated[bool, typer.Option(help="Restart from a perturbed best instead of stopping.")] = _D["restart"],
+    budget: Annotated[int, typer.Option("--budget", "-b", help="Simulation runs the search may spend (the test "
+                                        "runs are extra).")] = _D["budget"],
+    seed: Annotated[int, typer.Option("--seed", "-s", help="Master seed: same seed, same search.")] = _D["seed"],
+    workers: Annotated[int, typer.Option("--workers", "-j", help="Local worker processes (default: this machine's "
+                                         "cores).", show_default=False)] = default_workers(),
+    out: Annotated[Path | None, typer.Option("--out", "-o", help="Run directory (event log, runs); default "
+                                             "runs/search-MISSION-SEED.")] = None,
+    rrd: Annotated[Path | None, typer.Option("--rrd", help="Write the search's rerun recording to this .rrd file "
+                                             "(open it with: rerun FILE).")] = None,
     initial: Annotated[str | None, typer.Option(help="Initial FSM (AutoMoDe string); default: the winner of a "
                                                 "race among --population random designs.")] = None,
     time_limit: Annotated[float | None, typer.Option("--time-limit", help="Stop after this many seconds (then "
                                                      "--resume continues).")] = None,
-    out: Annotated[Path | None, typer.Option(help="Run directory (event log, traces); default runs/search-SEED.")]
-    = None,
-    config: Annotated[Path | None, typer.Option(help="TOML file of options (command-line options win).")] = None,
+    config: Annotated[Path | None, typer.Option("--config", "-c", help="TOML file of options, named as the "
+                                                "options with _ for - (command-line options win).")] = None,
     resume: Annotated[Path | None, typer.Option(help="Continue the search in this run directory.")] = None,
-    scheduler: Annotated[str | None, typer.Option(help="Dask scheduler address, e.g. tcp://host:8786.")] = None,
-    as_json: Annotated[bool, typer.Option("--json", help="Print the summary as JSON.")] = False,
-    rrd: RrdOption = None,
+    top_k: Annotated[int, typer.Option("--top-k", help="Candidates simulated per iteration.", rich_help_panel=LOOP)]
+    = _D["top_k"],
+    neighbours: Annotated[int, typer.Option(help="Neighbourhood size per iteration.", rich_help_panel=LOOP)]
+    = _D["neighbours"],
+    runs: Annotated[int, typer.Option("--runs", "-n", help="Seeds an FSM is measured on before it can be "
+                                      "accepted (same seeds for all).", rich_help_panel=LOOP)] = _D["runs"],
+    race_first: Annotated[int, typer.Option("--race-first", help="Seeds of a race's first stage (then x2.5 up to "
+                                            "--runs); 0: no racing.", rich_help_panel=LOOP)] = _D["race_first"],
+    race_alpha: Annotated[float, typer.Option("--race-alpha", help="Level of the one-sided paired t-test that "
+                                              "drops a raced candidate (0.5: as soon as it is behind).",
+                                              rich_help_panel=LOOP)] = _D["race_alpha"],
+    accept_alpha: Annotated[float, typer.Option("--accept-alpha", help="Level of the one-sided paired t-test a "
+                                                "race winner must pass to count as an improvement (1: any higher "
+                                                "mean).", rich_help_panel=LOOP)] = _D["accept_alpha"],
+    population: Annotated[int, typer.Option(help="Random designs raced for the start (without --initial).",
+                                            rich_help_panel=LOOP)] = _D["population"],
+    sideways: Annotated[int, typer.Option(help="Most consecutive sideways moves (equal mean) off a plateau.",
+                                          rich_help_panel=LOOP)] = _D["sideways"],
+    patience: Annotated[int, typer.Option(help="Stop (or restart) after this many iterations without progress; "
+                                               "0: never.", rich_help_panel=LOOP)] = _D["patience"],
+    progress: Annotated[str, typer.Option(help="What --patience counts as progress: fresh (a new current whose "
+                                               "fresh-seed mean beats every earlier one of its climb) or accepted "
+                                               "(any accepted improvement).", rich_help_panel=LOOP)] = _D["progress"],
+    restart: Annotated[bool, typer.Option(help="Restart from a perturbed best instead of stopping.",
+                                          rich_help_panel=LOOP)] = _D["restart"],
+    restart_designs: Annotated[int, typer.Option("--restart-designs", help="Perturbations of the best raced for "
+                                                 "a restart point.", rich_help_panel=LOOP)] = _D["restart_designs"],
+    diversify: Annotated[int, typer.Option(help="Restarts 1, 1 + N, 1 + 2N, ... start from a race among "
+                                           "--population new random designs instead of perturbations of the "
+                                           "best (0: never).", rich_help_panel=LOOP)] = _D["diversify"],
+    rebaseline: Annotated[bool, typer.Option(help="Measure each new current again on fresh seeds (its selecting "
+                                             "seeds flatter it).", rich_help_panel=LOOP)] = _D["rebaseline"],
+    finalists: Annotated[int, typer.Option(help="At the end, measure this many of the best currents and the "
+                                           "start on 2 x --runs new seeds and return the best there (0: the "
+                                           "best fresh-seed mean).", rich_help_panel=LOOP)] = _D["finalists"],
+    test_runs: Annotated[int, typer.Option("--test-runs", help="Fresh seeds for the final score of the start and "
+                                           "the best (not in the budget); 0: none.", rich_help_panel=LOOP)]
+    = _D["test_runs"],
+    mix: Annotated[str, typer.Option(help=f"Mutation operator mix: {', '.join(MIXES)}.", rich_help_panel=LOOP)]
+    = _D["mix"],
+    max_states: Annotated[int, typer.Option("--max-states", help="Most states a design may have.",
+                                            rich_help_panel=LOOP)] = _D["max_states"],
+    estimator: Annotated[str, typer.Option("--estimator", "-e", help="Estimator name, or random / all / oracle.",
+                                           rich_help_panel=RANKING)] = _D["estimator"],
+    option: Annotated[list[str] | None, typer.Option("--option", "-O", help="Estimator option KEY=VALUE "
+                                                     "(repeat), e.g. -O gamma=0.95", rich_help_panel=RANKING)]
+    = None,
+    rank_by: Annotated[str, typer.Option("--rank-by", help="Visible candidates by predicted gain over the current: "
+                                         "estimate (point delta), ei (expected gain), p-improve, lcb (lower bound), "
+                                         "spread (width of its interval: the changes most likely to differ); "
+                                         "several joined by + take the ranked slots in turns.",
+                                         rich_help_panel=RANKING)] = _D["rank_by"],
+    invisible_slots: Annotated[int, typer.Option("--invisible-slots", help="Top-k slots kept for candidates the "
+                                                 "estimator cannot see (behaviour changes, new states).",
+                                                 rich_help_panel=RANKING)] = _D["invisible_slots"],
+    invisible_ranker: Annotated[str, typer.Option("--invisible-ranker", help="random; per-operator (the slots "
+                                                  "go to the operators in turn, a random candidate of each); "
+                                                  "history (by their operator's mean gain on this search's races "
+                                                  "so far, operators not raced yet first); or an estimator that "
+                                                  "sees them (model).", rich_help_panel=RANKING)]
+    = _D["invisible_ranker"],
+    share_pool: Annotated[str, typer.Option("--share-pool", help="Where the --invisible-slots draw from: invisible "
+                                            "(candidates the estimator cannot see) or open (at random over every "
+                                            "candidate the ranked slots left).", rich_help_panel=RANKING)]
+    = _D["share_pool"],
+    replay: Annotated[bool, typer.Option(help="Read a candidate's run off the current's trace where it provably "
+                                         "makes the same decisions (no simulation, no budget); a candidate "
+                                         "that is the current on every seed is not raced.",
+                                         rich_help_panel=REPLAY)] = _D["replay"],
+    replay_params: Annotated[bool, typer.Option(help="With --replay, also read off the current's trace a "
+                                                "candidate whose changed parameters could not act on that seed "
+                                                "(same simulated module, or never used there).",
+                                                rich_help_panel=REPLAY)] = _D["replay_params"],
+    drop_copies: Annotated[bool, typer.Option(help="Drop a raced candidate once its runs on every seed so far are "
+                                              "the current's, bit for bit.", rich_help_panel=REPLAY)]
+    = _D["drop_copies"],
+    steps: Annotated[int | None, typer.Option(help=STEPS_HELP, show_default=False, rich_help_panel=SIMULATION)]
+    = _D["steps"],
+    robots: Annotated[int, typer.Option(help="Robots per run.", rich_help_panel=SIMULATION)] = _D["robots"],
+    scheduler: Annotated[str | None, typer.Option(help="Dask scheduler address, e.g. tcp://host:8786.",
+                                                  rich_help_panel=SIMULATION)] = None,
+    compare: Annotated[list[str] | None, typer.Option(help="Also score this FSM on the same fresh test seeds, for "
+                                                      "scale (repeat; an --fsm-config ID prefix names it).",
+                                                      rich_help_panel=REPORT)] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="Print the summary as JSON.", rich_help_panel=REPORT)]
+    = False,
     spawn: SpawnOption = False,
     connect: ConnectOption = None,
 ) -> None:
@@ -182,6 +209,9 @@ def search_command(
         out_dir = out or Path("runs") / f"search-{cfg.mission}-{cfg.seed}"
     if time_limit is not None and time_limit <= 0:
         raise PfsmError(f"--time-limit must be positive, got {time_limit}")
+    baselines = [_parse_compared(text) for text in compare or []]  # a bad FSM fails now, not after the search
+    if baselines and not cfg.test_runs:
+        raise PfsmError("--compare scores on the fresh test seeds: it needs --test-runs > 0")
     progress = Progress(TextColumn("[bold]budget"), BarColumn(), MofNCompleteColumn(), _RunsPerSecond(),
                         TextColumn("ETA"), TimeRemainingColumn(), TimeElapsedColumn(),
                         TextColumn("{task.fields[status]}"), console=err_console, transient=as_json)
@@ -195,6 +225,7 @@ def search_command(
 
                 listener = chain(listener, SearchRecorder(rec, strict=False))
             result = search(cfg, out_dir, executor=executor, on_event=listener, time_limit=time_limit)
+            compared = _compare(baselines, cfg, executor)
     except KeyboardInterrupt:
         err_console.print(f"interrupted: every completed run is saved; resume with: pfsm search --resume {out_dir}",
                           soft_wrap=True, highlight=False)
@@ -203,8 +234,8 @@ def search_command(
 
     the_mission = get_mission(cfg.mission)
     argos = automode_command(result.best_fsm, cfg.mission)
-    summary = {**dataclasses.asdict(result), "out": str(out_dir), "mission": cfg.mission, "argos_command": argos,
-               "minimised": the_mission.minimise}
+    summary = {**result.logged(), "out": str(out_dir), "mission": cfg.mission, "argos_command": argos,
+               "minimised": the_mission.minimise, "compared": compared}
     if as_json:  # the means are pfsm's maximised objective; "minimised" says when ARGoS's score is its negation
         print_json(summary)
         return
@@ -216,6 +247,9 @@ def search_command(
                   highlight=False)
     console.print(_score_line("start", result.start_mean, result.start_test_mean, cfg, "difference", score),
                   highlight=False)
+    if compared:
+        console.print(f"on the same {cfg.test_runs} fresh seeds: " + ", ".join(
+            f"{c['label']} {score(c['test_mean']):.4g}" for c in compared), highlight=False)
     console.print(f"budget used {result.budget_used}/{cfg.budget} runs (+{result.test_runs_used} test runs; "
                   f"{result.replayed_runs} candidate runs read off the current's instead of simulated), "
                   f"{result.iterations} iterations, {result.accepted} improvements, ranker {result.estimator}; "
@@ -225,10 +259,31 @@ def search_command(
         console.print(f"ranker track record: Spearman {rho} of predicted against first-stage measured gain over its "
                       f"{result.ranker_candidates} raced candidates (0: no better than a random order)",
                       highlight=False)
+    if rrd is not None:
+        console.print(f"recording: rerun {rrd}", highlight=False)
     console.print(f"in ARGoS: pfsm export argos -m {cfg.mission} -o {cfg.mission}.argos, then", highlight=False)
     console.print(f"  {argos}", highlight=False, soft_wrap=True)
     if result.reason == "time limit":
         console.print(f"continue with: pfsm search --resume {out_dir}", highlight=False)
+
+
+def _parse_compared(text: str) -> FSM:
+    try:
+        return parse_fsm(text)
+    except FSMError as exc:
+        raise PfsmError(f"--compare: {exc}") from None
+
+
+def _compare(fsms: list[FSM], cfg: SearchConfig, executor: Executor | None) -> list[dict[str, Any]]:
+    """The --compare FSMs' means on the search's fresh test seeds (pfsm's objective, as the search's means)."""
+    if not fsms:
+        return []
+    from sim.runner import score_many
+
+    scores = score_many(fsms, cfg.mission, fresh_seeds(cfg.test_runs), steps=cfg.steps, robots=cfg.robots,
+                        executor=executor)
+    return [{"label": f"FSM {fsm.id}" if fsm.id else f"compared FSM {n}", "fsm": emit_fsm(fsm, with_id=False),
+             "test_mean": float(row.mean())} for n, (fsm, row) in enumerate(zip(fsms, scores, strict=True), 1)]
 
 
 def _score_line(name: str, search_mean: float, test_mean: float | None, cfg: SearchConfig, gap: str,

@@ -31,6 +31,7 @@ from optimizer.cli._viz import (
     cli_recording,
     wants_recording,
 )
+from optimizer.executors import default_workers
 from sim.errors import FSMError, MissionError, PfsmError
 from sim.fsm import emit_fsm, parse_fsm
 
@@ -53,15 +54,16 @@ def simulate(
     mission: Annotated[str, typer.Option("--mission", "-m", help=MISSION_HELP)],
     fsm: Annotated[str | None, typer.Option("--fsm", help="An AutoMoDe FSM string (quote it).")] = None,
     fsm_file: Annotated[Path | None, typer.Option(
-        "--fsm-file", help="A file of FSMs, one per line (`--fsm-config ID` prefixes, blank lines and # comments "
+        "--fsm-file", "-f", help="A file of FSMs, one per line (`--fsm-config ID` prefixes, blank lines and # comments "
         "allowed): each is simulated on the same seeds, one row per FSM.")] = None,
     runs: Annotated[int, typer.Option("--runs", "-n", help="Number of runs.")] = 10,
-    seed: Annotated[int, typer.Option("--seed", help="Master seed; per-run seeds are spawned from it.")] = 0,
-    workers: Annotated[int, typer.Option("--workers", "-j", help="Worker processes.")] = 1,
+    seed: Annotated[int, typer.Option("--seed", "-s", help="Master seed; per-run seeds are spawned from it.")] = 0,
+    workers: Annotated[int, typer.Option("--workers", "-j", help="Worker processes (default: this machine's cores).",
+                                         show_default=False)] = default_workers(),
     scheduler: Annotated[str | None, typer.Option(help="Dask scheduler address, e.g. tcp://host:8786.")] = None,
     steps: Annotated[int | None, typer.Option("--steps", help=STEPS_HELP, show_default=False)] = None,
     robots: Annotated[int, typer.Option("--robots", help="Robots per run.")] = 20,
-    out: Annotated[Path | None, typer.Option("--out", help="Write the traces to this .npz file.")] = None,
+    out: Annotated[Path | None, typer.Option("--out", "-o", help="Write the traces to this .npz file.")] = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print JSON instead of a table.")] = False,
     rrd: RrdOption = None,
     spawn: SpawnOption = False,

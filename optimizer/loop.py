@@ -29,29 +29,22 @@ it, takes completed runs from disk, and reaches the same result as an uninterrup
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
-import hashlib
-import json
 import math
-import os
-import shutil
-import signal
-import threading
 import time
-import tomllib
-from collections.abc import Callable, Iterator, Mapping, Sequence
-from concurrent.futures import Executor, as_completed
+from collections.abc import Callable
+from concurrent.futures import Executor
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
+from optimizer.config import RANKERS, SearchConfig, fresh_seeds
+from optimizer.event_log import LOG_VERSION, EventLog, read_config
 from optimizer.evidence import CLOSED, FLAT, INVISIBLE, VISIBLE, judge, predict_visible
+from optimizer.executors import make_executor
+from optimizer.measurer import Measurer
 from optimizer.mutations import (
-    MIXES,
-    OPERATORS,
     MutationContext,
     neighbourhood,
     observation_counts,
@@ -60,501 +53,15 @@ from optimizer.mutations import (
     transition_activity,
 )
 from optimizer.racing import paired_worse_p, race_stages
+from optimizer.ranking import history_order, per_operator_order, ranked_in_turns, slot_counts
+from optimizer.result import SearchResult
+from optimizer.run_store import RunStore
 from sim.errors import PfsmError
 from sim.fsm import FSM, Variant, emit_fsm, parse_fsm, state_index_map
-from sim.missions import get_mission
 from sim.trace import Trace, TraceSet
 from sim.version import SIMULATOR_VERSION
 
-LOG_VERSION = 2
-RANKERS = ("random", "all", "oracle")  # besides every estimator name
-#: what the visible slots rank by, from `optimizer.evidence.predict_visible`'s fields: the point delta, expected gain,
-#: probability of improvement, lower bound, or spread (the width of delta's bootstrap interval: how far the change
-#: moves the traces' weights, whatever the sign; a race keeps the best and drops the bad cheaply, so it gains from
-#: the candidates most likely to differ from the current: benchmarks/ranking_probe.py)
-RANK_BY = {"estimate": lambda c: c["delta"], "ei": lambda c: c["expected_gain"], "p-improve": lambda c: c["p_improve"],
-           "lcb": lambda c: c["lower"], "spread": lambda c: c["upper"] - c["lower"]}
-PROGRESS = ("fresh", "accepted")
-#: `--invisible-ranker` orders besides an estimator: a random order of the pool, or one that gives the slots to the
-#: operators in turn (a random order of the operators, a random candidate of each): drawn uniformly, the share
-#: went mostly to behaviour-parameter changes, the operator that spawns the most invisible candidates and buys
-#: the least per run, and seldom to new states, which buy the most (benchmarks/ranker_in_search.py, section 4); in
-#: turns it raced no more new states from elite 947 (benchmarks/search_efficiency.py, arm cued-ops: not better)
-#: "history" ranks the pool by its operators' track record in this search (`history_order`): the search's form of
-#: the local-search reports' operator rankings (benchmarks/thesis_experiments.py, OPERATOR_RANKINGS)
-BLIND_ORDERS = ("random", "per-operator", "history")
-SHARE_POOLS = ("invisible", "open")
-#: options added to SearchConfig after logs of this LOG_VERSION were written, with the value that reproduces how
-#: those searches ran: `--resume` of an older log continues the search it started, whatever the default is now
-ADDED_FIELDS: dict[str, Any] = {"share_pool": "invisible"}
 IDLE_LIMIT = 25  # iterations in a row with nothing to race (all duplicates or no-ops) before stopping
-TEST_MASTER = 2_147_483_647  # test seeds: derive_seeds(TEST_MASTER, n), the same for every search
-
-
-@dataclass(frozen=True)
-class SearchConfig:
-    """Everything that determines a search; stored in the log so that `--resume` needs nothing else."""
-
-    mission: str = "foraging"
-    budget: int = 1000  # simulation runs the search may spend (the test runs at the end are extra)
-    top_k: int = 6
-    neighbours: int = 30
-    runs: int = 10  # seeds an FSM must be measured on to be accepted (the same for every FSM)
-    estimator: str = "dwis"  # an estimator name, or a ranker in RANKERS
-    estimator_options: dict[str, Any] = field(default_factory=dict)
-    #: see RANK_BY; the first ranked slot by the probability of improvement, the second by the width of the predicted
-    #: gain's interval (a race profits from large changes, and D_WIS tells their sign: its point delta predicts what
-    #: these picks then measure in every mission); the one ranking that met the elite target over 10 seeds
-    #: (benchmarks/search_efficiency.py, arm cued-turns; the eleventh run)
-    rank_by: str = "p-improve+spread"
-    invisible_slots: int = 4  # of the top-k, for what the estimator cannot see (they buy more: ranker_in_search.py)
-    invisible_ranker: str = "random"  # or "per-operator" (BLIND_ORDERS), or an estimator that sees them, e.g. "model"
-    #: where the invisible share's slots draw from: "invisible" (the candidates the estimator cannot see) or
-    #: "open" (at random over every open candidate the ranked slots left, visible ones included, as the
-    #: random ranker draws: benchmarks/ranking_probe.py found no group, visible or invisible, that adds more
-    #: to a race than another, and the top D_WIS predictions adding least)
-    share_pool: str = "invisible"
-    race_first: int = 2  # seeds of a race's first stage (0: no racing, every candidate on all --runs)
-    race_alpha: float = 0.5  # level of the paired test that drops a candidate (0.5: as soon as it is behind)
-    accept_alpha: float = 1.0  # level of the paired test a race winner must pass to count (1: any higher mean)
-    population: int = 32  # random designs raced for the start when there is no --initial
-    sideways: int = 3  # most consecutive sideways moves (a candidate equal to the current)
-    restart_designs: int = 4  # perturbations of the best raced for a restart point (one is usually far worse)
-    #: restarts 1, 1 + n, 1 + 2n, ... start from a race among --population new random designs instead of
-    #: perturbations of the best, as irace samples afresh (0: never); an elite is a deep local optimum of the
-    #: single mutations, and climbs from random designs reached above it (benchmarks/search_efficiency.py)
-    diversify: int = 0
-    rebaseline: bool = True  # measure each new current on fresh seeds: its selecting seeds flatter it
-    #: read a candidate's run off the current's trace of the same seed where it provably does the same
-    #: (sim.replay): such runs cost no simulation and no budget, and a candidate that is the current on
-    #: every seed is not raced (half the elite search's runs went to those: benchmarks/search_efficiency.py)
-    replay: bool = True
-    #: with replay, also read off the current's trace a candidate that changes only parameters the runs
-    #: could not tell: the same module as simulated, a parameter that never acted on that seed, or an
-    #: exploration walk length under which every turn there lasts as it did (sim.replay); such changes took
-    #: a fifth of the elite search's runs (off: the benchmark's param-twins arm did not show a score gain)
-    replay_params: bool = False
-    #: drop a raced candidate once its runs on every seed so far are the current's, bit for bit: a change that
-    #: did not act there (an exploration walk length that never mattered) would only be raced on to a tie
-    #: (off by default while benchmarks/search_efficiency.py compares it)
-    drop_copies: bool = False
-    seed: int = 0
-    steps: int | None = None  # None: the mission's default_steps (set when the config is made)
-    robots: int = 20
-    #: the operator mix (optimizer.mutations.MIXES); "cued" draws new states entered on an occasional cue of
-    #: their source: from elite 947 it lifted the median test score from 40.3 to 49.9 (benchmarks/search_efficiency.py)
-    mix: str | dict[str, float] = "cued"
-    max_states: int = 4
-    patience: int = 8  # iterations without progress before restarting / stopping (0: never)
-    #: what counts as progress for --patience: "fresh" (a new current whose fresh-seed mean beats every
-    #: earlier current of this climb) or "accepted" (any accepted improvement, which noise also gives)
-    progress: str = "fresh"
-    restart: bool = True  # after `patience` failures, restart from a perturbed best instead of stopping
-    initial: str | None = None  # AutoMoDe string; None: the winner of a race among random designs
-    #: the best currents by fresh-seed mean (and the start) measured again at the end on 2 x --runs new
-    #: seeds, the best of them returned: the best fresh mean of many currents flatters it (0: no final)
-    finalists: int = 0
-    test_runs: int = 30  # fresh seeds for the final score of the start and the best FSM (0: none)
-
-    def __post_init__(self) -> None:
-        mission = get_mission(self.mission)  # an unknown or broken mission fails here, in one line
-        if self.steps is None:
-            object.__setattr__(self, "steps", mission.default_steps)
-        for name in ("budget", "top_k", "neighbours", "runs", "steps", "robots", "max_states", "population",
-                     "restart_designs"):
-            if getattr(self, name) < 1:
-                raise PfsmError(f"--{name.replace('_', '-')} must be at least 1, got {getattr(self, name)}")
-        for name in ("patience", "invisible_slots", "race_first", "sideways", "test_runs", "finalists", "diversify"):
-            if getattr(self, name) < 0:
-                raise PfsmError(f"--{name.replace('_', '-')} must be >= 0, got {getattr(self, name)}")
-        if not 0 < self.race_alpha < 1:
-            raise PfsmError(f"--race-alpha must be strictly between 0 and 1, got {self.race_alpha}")
-        if not 0 < self.accept_alpha <= 1:
-            raise PfsmError(f"--accept-alpha must be in (0, 1], got {self.accept_alpha}")
-        if self.budget < self.runs:
-            raise PfsmError(f"--budget {self.budget} is smaller than --runs {self.runs}: "
-                            "not even the initial FSM can be measured")
-        if self.budget - self.final_reserve < self.runs:
-            raise PfsmError(f"--budget {self.budget} leaves less than --runs {self.runs} once --finalists "
-                            f"{self.finalists} take their {self.final_reserve} runs")
-        if self.progress not in PROGRESS:
-            raise PfsmError(f"--progress must be one of {', '.join(PROGRESS)}, got {self.progress!r}")
-        if not all(key in RANK_BY for key in self.rank_by.split("+")):
-            raise PfsmError(f"--rank-by must be one of {', '.join(RANK_BY)}, or several joined by '+' (the ranked "
-                            f"slots take turns), got {self.rank_by!r}")
-        if isinstance(self.mix, str) and self.mix not in MIXES:
-            raise PfsmError(f"unknown operator mix {self.mix!r}; known: {', '.join(MIXES)}")
-        if isinstance(self.mix, dict) and any(name not in OPERATORS for name in self.mix):
-            raise PfsmError(f"unknown mutation operator in the mix; known: {', '.join(OPERATORS)}")
-        if self.initial is not None:
-            parse_fsm(self.initial, max_states=self.max_states)
-        if self.seed == TEST_MASTER:
-            raise PfsmError(f"--seed {TEST_MASTER} is reserved: it derives the test seeds")
-        if self.share_pool not in SHARE_POOLS:
-            raise PfsmError(f"--share-pool must be one of {', '.join(SHARE_POOLS)}, got {self.share_pool!r}")
-        if self.share_pool == "open" and self.invisible_ranker != "random":
-            raise PfsmError("--share-pool open draws its slots at random: it takes no --invisible-ranker")
-        if self.invisible_ranker not in BLIND_ORDERS:
-            _check_estimator("--invisible-ranker", self.invisible_ranker, {})
-        if self.estimator not in RANKERS:  # fail now, not after the initial FSM's simulations
-            _check_estimator("--estimator", self.estimator, self.estimator_options)
-        elif self.estimator_options:
-            raise PfsmError(f"ranker {self.estimator!r} takes no estimator options")
-
-    @property
-    def final_reserve(self) -> int:
-        """Runs kept back for the finalists: each of them and the start on 2 x --runs seeds."""
-        return (self.finalists + 1) * 2 * self.runs if self.finalists else 0
-
-    @property
-    def loop_budget(self) -> int:
-        """The runs the loop may spend before the finalists."""
-        return self.budget - self.final_reserve
-
-    def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
-
-    @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> SearchConfig:
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(data) - names)
-        if unknown:
-            raise PfsmError(f"unknown search option(s) {unknown}; known: {', '.join(sorted(names))}")
-        return cls(**data)
-
-    @classmethod
-    def from_toml(cls, path: str | Path, **overrides: Any) -> SearchConfig:
-        """Read a TOML file of options (the same names as the fields); `overrides` win."""
-        try:
-            data = tomllib.loads(Path(path).read_text())
-        except OSError as exc:
-            raise PfsmError(f"{path}: cannot read ({exc.strerror})") from None
-        except tomllib.TOMLDecodeError as exc:
-            raise PfsmError(f"{path}: invalid TOML ({exc})") from None
-        return cls.from_dict({**data, **overrides})
-
-
-def slot_counts(n_seen: int, n_blind: int, k: int, share: int) -> tuple[int, int]:
-    """How many of the k slots go to the ranked visible candidates and to the invisible pool (of n_seen and
-    n_blind candidates): the pool gets up to `share`, the estimator keeps at least one slot whenever it sees a
-    candidate (it is the point of the loop), and a pool with too few candidates leaves its slots to the other."""
-    blind = min(share, n_blind, k - 1 if n_seen else k)
-    seen = min(k - blind, n_seen)
-    return seen, min(k - seen, n_blind)
-
-
-def _check_estimator(flag: str, name: str, options: dict[str, Any]) -> None:
-    from estimators import check_options, list_estimators
-
-    infos = {info["name"]: info for info in list_estimators()}
-    if name not in infos:
-        known = [*infos, *RANKERS] if flag == "--estimator" else [*infos, *BLIND_ORDERS]
-        raise PfsmError(f"{flag} {name!r}: known are {', '.join(known)}")
-    check_options(name, options)  # every option's name and value (window=0, impossible='skip'), before any run
-
-
-@dataclass(frozen=True)
-class SearchResult:
-    best_fsm: str
-    best_mean: float  # on the search's seeds: biased upwards, it selected the FSM
-    best_test_mean: float | None  # on --test-runs fresh seeds: the honest score
-    start_fsm: str
-    start_mean: float
-    start_test_mean: float | None
-    budget_used: int  # runs simulated for the search
-    test_runs_used: int  # runs simulated on the test seeds (not in the budget)
-    replayed_runs: int  # candidate runs read off the current's traces (sim.replay): free, not in the budget
-    iterations: int
-    accepted: int
-    reason: str  # why the search stopped
-    estimator: str
-    # the estimator's track record in this search: Spearman between the predicted gain of the candidates it
-    # put in the race and their measured gain on the race's first stage (every raced candidate reaches it:
-    # no survival bias); None when fewer than 3 candidates or a constant side
-    ranker_spearman: float | None = None
-    ranker_candidates: int = 0
-
-
-def ranked_in_turns(candidates: list[int], info: list[dict], keys: list[str],
-                    table: dict[str, Callable[[dict], float]] = RANK_BY) -> list[int]:
-    """`candidates` (indices into `info`) in the order the ranked slots take them: each of `keys` (in `table`) in
-    turn takes its best not yet taken (ties: the point delta, then the index). One key: a plain ranking."""
-    orders = [sorted(candidates, key=lambda i, f=table[k]: (-f(info[i]), -info[i]["delta"], i)) for k in keys]
-    out: list[int] = []
-    taken: set[int] = set()
-    while len(out) < len(candidates):
-        for order in orders:
-            best = next((i for i in order if i not in taken), None)
-            if best is not None:
-                out.append(best)
-                taken.add(best)
-    return out
-
-
-def per_operator_order(candidates: list[int], operators: list[str], rng: np.random.Generator) -> list[int]:
-    """`candidates` in turns over their operators: in a random order of the operators, each takes a random one of
-    its candidates per turn, until every candidate is placed."""
-    groups: dict[str, list[int]] = {}
-    for i, op in zip(candidates, operators, strict=True):
-        groups.setdefault(op, []).append(i)
-    queues = [[g[j] for j in rng.permutation(len(g))] for g in groups.values()]
-    queues = [queues[j] for j in rng.permutation(len(queues))]
-    out: list[int] = []
-    for turn in range(max(map(len, queues), default=0)):
-        out.extend(q[turn] for q in queues if turn < len(q))
-    return out
-
-
-def history_order(candidates: list[int], operators: list[str], mean_gain: Mapping[str, float],
-                  rng: np.random.Generator) -> list[int]:
-    """`candidates` best first by their operator's mean relative gain on the first race stage so far in this
-    search (`mean_gain`: operator -> that mean, for the operators raced); operators not raced yet first of all
-    (nothing is known: try them), and equals in a random order."""
-    def key(j: int) -> float:
-        return -mean_gain.get(operators[j], math.inf)
-
-    return [candidates[j] for j in sorted(rng.permutation(len(candidates)).tolist(), key=key)]
-
-
-def fresh_seeds(n: int) -> list[int]:
-    """The fresh seeds of the final scores: the same for every search, so searches compare on them."""
-    from sim import derive_seeds
-
-    return derive_seeds(TEST_MASTER, n)
-
-
-# ---------------------------------------------------------------------------------------------
-# Persistence: completed runs and the event log
-
-
-@contextlib.contextmanager
-def _ctrl_c_deferred() -> Iterator[None]:
-    """Hold a Ctrl-C (SIGINT) until the block is done, then raise it: a run is stored whole or not at all.
-
-    A KeyboardInterrupt inside numpy's zip writer made the writer's cleanup raise a ValueError in its
-    place, so the CLI printed a traceback instead of its resume hint. Only the main thread can set a
-    signal handler; elsewhere the block runs as it is.
-    """
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    caught: list[tuple[int, Any]] = []
-    previous = signal.signal(signal.SIGINT, lambda signum, frame: caught.append((signum, frame)))
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGINT, previous)
-    if caught and callable(previous):
-        previous(*caught[0])  # Python's default handler raises KeyboardInterrupt here
-    elif caught and previous == signal.SIG_DFL:
-        signal.raise_signal(signal.SIGINT)
-
-
-class RunStore:
-    """Completed runs on disk: every score in `scores.jsonl` (appended, flushed), traces in `runs/<key>/<seed>.npz`.
-
-    A trace is kept only while its FSM may still become the current one: `prune` deletes the
-    traces of an FSM that lost (its scores stay), so a long search needs disk for its currents only.
-    """
-
-    def __init__(self, root: Path, mission: str, steps: int, robots: int) -> None:
-        self.root, self.mission, self.steps, self.robots = root, mission, steps, robots
-        self._scores: dict[tuple[str, int], float] = {}
-        self._replayed: set[tuple[str, int]] = set()  # runs read off another FSM's trace (sim.replay), not simulated
-        path = root / "scores.jsonl"
-        root.mkdir(parents=True, exist_ok=True)
-        if path.exists():
-            for line in path.read_text().splitlines():
-                try:
-                    rec = json.loads(line)
-                except json.JSONDecodeError:  # a line cut by a crash: its run is redone (or read from its .npz)
-                    continue
-                self._scores[(rec["key"], rec["seed"])] = rec["score"]
-                if rec.get("replayed"):
-                    self._replayed.add((rec["key"], rec["seed"]))
-        self._fh = open(path, "a")  # noqa: SIM115 (kept open for the search's lifetime)
-
-    def key(self, fsm_text: str) -> str:
-        return hashlib.sha256(f"{fsm_text}|{self.mission}|{self.steps}|{self.robots}".encode()).hexdigest()[:20]
-
-    def _path(self, fsm_text: str, seed: int) -> Path:
-        return self.root / "runs" / self.key(fsm_text) / f"{seed}.npz"
-
-    def score(self, fsm_text: str, seed: int) -> float | None:
-        found = self._scores.get((self.key(fsm_text), seed))
-        if found is None:  # killed between writing a trace and its score line
-            trace = self.trace(fsm_text, seed)
-            if trace is not None:
-                self._append(fsm_text, seed, trace.score)
-                return trace.score
-        return found
-
-    def trace(self, fsm_text: str, seed: int) -> Trace | None:
-        path = self._path(fsm_text, seed)
-        if not path.exists():
-            return None
-        return TraceSet.load(path, fsm=fsm_text, mission=self.mission).run(0)
-
-    def replayed(self, fsm_text: str, seed: int) -> bool:
-        return (self.key(fsm_text), seed) in self._replayed
-
-    def put(self, fsm_text: str, seed: int, trace: Trace, keep_trace: bool = True, replayed: bool = False) -> None:
-        with _ctrl_c_deferred():
-            self._put(fsm_text, seed, trace, keep_trace, replayed)
-
-    def _put(self, fsm_text: str, seed: int, trace: Trace, keep_trace: bool, replayed: bool) -> None:
-        if replayed:  # the score line first: a kill before the trace is written loses only the trace, which
-            self._append(fsm_text, seed, trace.score, replayed)  # `_Measurer.traces` simulates (identical)
-        if keep_trace:
-            path = self._path(fsm_text, seed)
-            path.parent.mkdir(parents=True, exist_ok=True)
-            tmp = path.with_suffix(".tmp")
-            TraceSet.from_traces(fsm_text, self.mission, [trace]).save(tmp)
-            os.replace(tmp, path)  # atomic: a crash never leaves a half-written run behind
-        if not replayed:
-            self._append(fsm_text, seed, trace.score)
-
-    def _append(self, fsm_text: str, seed: int, score: float, replayed: bool = False) -> None:
-        key = self.key(fsm_text)
-        self._scores[(key, seed)] = score
-        record = {"key": key, "seed": seed, "score": score}
-        if replayed:
-            self._replayed.add((key, seed))
-            record["replayed"] = True
-        self._fh.write(json.dumps(record) + "\n")
-        self._fh.flush()
-
-    def prune(self, fsm_text: str) -> None:
-        shutil.rmtree(self.root / "runs" / self.key(fsm_text), ignore_errors=True)
-
-    def close(self) -> None:
-        self._fh.close()
-
-
-class EventLog:
-    """Append-only JSON lines; on resume, replayed events already in the file are checked, not rewritten.
-
-    A trailing `paused` event (a stop by --time-limit) is dropped on reading: the resumed search
-    continues from where it paused.
-    """
-
-    def __init__(self, path: Path, listener: Callable[[dict], None] | None = None) -> None:
-        self.path = path
-        self.listener = listener
-        self.existing: list[dict] = []
-        if path.exists():
-            lines = path.read_text().splitlines()
-            for n, line in enumerate(lines, 1):
-                try:
-                    self.existing.append(json.loads(line))
-                except json.JSONDecodeError:
-                    if n == len(lines):  # a line cut by a crash: drop it, it will be replayed
-                        break
-                    raise PfsmError(f"{path}:{n}: corrupt event log line") from None
-            while self.existing and self.existing[-1].get("event") == "paused":
-                self.existing.pop()
-            with open(path, "w") as fh:  # rewrite without a possibly cut last line
-                fh.writelines(json.dumps(e) + "\n" for e in self.existing)
-        self.count = 0
-        self._fh = open(path, "a")  # noqa: SIM115 (kept open for the search's lifetime)
-
-    def emit(self, event: dict) -> None:
-        if self.count < len(self.existing):
-            if self.existing[self.count] != event:
-                raise PfsmError(f"{self.path}: the search replayed differently from its log at event "
-                                f"{self.count + 1} ({event.get('event')}); was the code changed?")
-        else:
-            self._fh.write(json.dumps(event) + "\n")
-            self._fh.flush()
-        self.count += 1
-        if self.listener is not None:
-            self.listener(event)
-
-    def close(self) -> None:
-        self._fh.close()
-
-
-def read_config(out_dir: Path) -> SearchConfig:
-    """The configuration stored in a run directory's log (for `--resume`)."""
-    path = out_dir / "events.jsonl"
-    try:
-        first = json.loads(path.read_text().splitlines()[0])
-    except (OSError, IndexError, json.JSONDecodeError):
-        raise PfsmError(f"{out_dir}: no search log to resume (events.jsonl missing or empty)") from None
-    if first.get("event") != "start" or first.get("version") != LOG_VERSION:
-        raise PfsmError(f"{path}: not a pfsm search log of version {LOG_VERSION}")
-    written_by = first.get("simulator", 1)  # logs before the field were version 1's
-    if written_by != SIMULATOR_VERSION:
-        raise PfsmError(f"{path}: its runs come from pfsm's simulator version {written_by}, and this pfsm's is "
-                        f"{SIMULATOR_VERSION} (docs/simulator.md): runs of the two do not mix; start a new search")
-    return SearchConfig.from_dict({**ADDED_FIELDS, **first["config"]})
-
-
-# ---------------------------------------------------------------------------------------------
-# Measuring
-
-
-class _Measurer:
-    """Scores of FSMs on seeds: from disk when a run is there, else simulated (in one batch per call).
-
-    The budget is charged once per (FSM, seed) the search asks for, whether it was simulated now or
-    taken from disk, so a resumed search counts exactly as the original did; a run read off the
-    current FSM's trace by `replay` (here or before a resume) is not simulated and costs nothing.
-    """
-
-    def __init__(self, config: SearchConfig, store: RunStore, executor: Executor | None) -> None:
-        self.config, self.store, self.executor = config, store, executor
-        self.budget_used = 0
-        self.test_used = 0
-        self.replayed = 0
-        self._charged: set[tuple[str, int]] = set()
-        self._tested: set[tuple[str, int]] = set()
-
-    def scores(self, requests: Sequence[tuple[str, Sequence[int]]], *, charge: bool = True,
-               test: bool = False, replay: Callable[[str, int], Trace | None] | None = None) -> list[np.ndarray]:
-        """The scores of each (FSM text, seeds) request; missing runs are replayed if `replay` can, else
-        simulated together."""
-        jobs = []
-        for text, seeds in requests:
-            for seed in seeds:
-                if self.store.score(text, seed) is None:
-                    found = None if replay is None else replay(text, seed)
-                    if found is None:
-                        jobs.append((text, seed))
-                    else:
-                        self.store.put(text, seed, found, replayed=True)
-                account = self._tested if test else self._charged
-                if (charge or test) and (text, seed) not in account:
-                    account.add((text, seed))
-                    if test:
-                        self.test_used += 1
-                    elif self.store.replayed(text, seed):
-                        self.replayed += 1
-                    else:
-                        self.budget_used += 1
-        self._simulate(jobs, keep_traces=not test)
-        return [np.array([self.store.score(text, s) for s in seeds], dtype=np.float64) for text, seeds in requests]
-
-    def traces(self, text: str, seeds: Sequence[int]) -> TraceSet:
-        """The full traces of an FSM; a run whose trace was pruned is simulated again (uncharged, identical)."""
-        found = {s: self.store.trace(text, s) for s in seeds}
-        self._simulate([(text, s) for s, t in found.items() if t is None], keep_traces=True)
-        return TraceSet.from_traces(text, self.config.mission, [self.store.trace(text, s) for s in seeds])
-
-    def _simulate(self, jobs: list[tuple[str, int]], keep_traces: bool) -> None:
-        from sim import SimJob, run_job  # the engine (pymunk) only when simulating
-
-        c = self.config
-        sim_jobs = {SimJob(text, c.mission, seed, c.steps, c.robots): (text, seed)
-                    for text, seed in dict.fromkeys(jobs)}
-        if self.executor is None:
-            for job, (text, seed) in sim_jobs.items():
-                self.store.put(text, seed, run_job(job), keep_traces)
-            return
-        futures = {self.executor.submit(run_job, job): key for job, key in sim_jobs.items()}
-        for future in as_completed(futures):  # each run is stored the moment it completes
-            text, seed = futures[future]
-            self.store.put(text, seed, future.result(), keep_traces)
 
 
 class _Paused(Exception):
@@ -587,7 +94,7 @@ class _Search:
         self.seeds = self._epoch_seeds(0)
         self.used_seeds = set(self.seeds)
         self.store = RunStore(out, config.mission, config.steps, config.robots)
-        self.m = _Measurer(config, self.store, executor)
+        self.m = Measurer(config, self.store, executor)
         self.known: set[str] = set()  # every FSM measured so far (canonical text)
         self.iteration = 0
         self._twin: tuple[FSM, dict[int, Trace]] | None = None  # the current FSM and its run of each seed
@@ -1029,24 +536,62 @@ class _Search:
             start_test_mean=tests["start"], budget_used=self.m.budget_used, test_runs_used=self.m.test_used,
             replayed_runs=self.m.replayed,
             iterations=self.iteration, accepted=self.accepted, reason=reason, estimator=c.estimator,
-            ranker_spearman=self._track_spearman(), ranker_candidates=len(self.track))
+            ranker_spearman=self._track_spearman(), ranker_candidates=len(self.track), mission=c.mission)
         if reason == "time limit":
-            self.log.emit({"event": "paused", "tests": events, **dataclasses.asdict(result)})
+            self.log.emit({"event": "paused", "tests": events, **result.logged()})
         else:
             for e in events:
                 self.log.emit({"event": "test", **e})
-            self.log.emit({"event": "end", **dataclasses.asdict(result)})
+            self.log.emit({"event": "end", **result.logged()})
         return result
 
 
-def search(config: SearchConfig, out_dir: str | Path, *, executor: Executor | None = None,
-           on_event: Callable[[dict], None] | None = None, time_limit: float | None = None) -> SearchResult:
+def search(config: SearchConfig, out_dir: str | Path | None = None, *, workers: int = 1, scheduler: str | None = None,
+           executor: Executor | None = None, on_event: Callable[[dict], None] | None = None,
+           rrd: str | Path | None = None, time_limit: float | None = None) -> SearchResult:
     """Run (or resume, if `out_dir` holds a log of the same configuration) a local search.
 
-    `time_limit` (seconds) stops the search between races with reason "time limit"; the start and
-    the best so far are scored on the test seeds, and `search` on the same directory continues.
+    Simulations run on `executor` if given, else on a Dask cluster (`scheduler`), else on `workers` local
+    processes (1: in this process). `on_event` receives every event of the log as it happens (a dict with an
+    "event" key: docs/search.md lists them). `rrd` writes the search's rerun recording to that file.
+    `time_limit` (seconds) stops the search between races with reason "time limit"; the start and the best
+    so far are scored on the test seeds, and `search` on the same directory continues. The default
+    directory is runs/search-MISSION-SEED.
     """
-    out = Path(out_dir)
+    out = Path(out_dir) if out_dir is not None else Path("runs") / f"search-{config.mission}-{config.seed}"
+    if executor is not None:
+        return _with_recording(config, out, executor, on_event, rrd, time_limit)
+    with make_executor(workers, scheduler) as own:
+        return _with_recording(config, out, own, on_event, rrd, time_limit)
+
+
+def _with_recording(config: SearchConfig, out: Path, executor: Executor | None,
+                    on_event: Callable[[dict], None] | None, rrd: str | Path | None,
+                    time_limit: float | None) -> SearchResult:
+    """The search, with viz's recorder listening too when `rrd` is given (rerun is imported only then)."""
+    if rrd is None:
+        return _run(config, out, executor, on_event, time_limit)
+    from viz import SearchRecorder
+    from viz.sinks import close_recording, open_recording
+
+    rec = open_recording(Path(rrd), name=f"pfsm search {config.mission} seed {config.seed}",
+                         application_id="pfsm_search")
+    recorder = SearchRecorder(rec, strict=False)
+
+    def both(event: dict) -> None:
+        recorder(event)
+        if on_event is not None:
+            on_event(event)
+
+    try:
+        result = _run(config, out, executor, both, time_limit)
+    finally:
+        close_recording(rec)
+    return dataclasses.replace(result, recording=str(rrd))
+
+
+def _run(config: SearchConfig, out: Path, executor: Executor | None, on_event: Callable[[dict], None] | None,
+         time_limit: float | None) -> SearchResult:
     out.mkdir(parents=True, exist_ok=True)
     if (out / "events.jsonl").exists() and read_config(out) != config:
         raise PfsmError(f"{out}: holds a search with another configuration; use another --out or --resume it")
@@ -1054,7 +599,8 @@ def search(config: SearchConfig, out_dir: str | Path, *, executor: Executor | No
     deadline = None if time_limit is None else time.monotonic() + time_limit
     state = _Search(config, out, log, executor, deadline)
     try:
-        return state.run()  # a --time-limit pause comes back as a result (the start's race always finishes)
+        result = state.run()  # a --time-limit pause comes back as a result (the start's race always finishes)
     finally:
         state.store.close()
         log.close()
+    return dataclasses.replace(result, out_dir=str(out))
