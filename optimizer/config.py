@@ -8,29 +8,18 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from optimizer.mutations import (
-    MIXES,
-    OPERATORS,
-)
+from optimizer.mutations import MIXES, OPERATORS
 from sim.errors import PfsmError
 from sim.fsm import parse_fsm
 from sim.missions import get_mission
 
 RANKERS = ("random", "all", "oracle")  # besides every estimator name
-#: what the visible slots rank by, from `optimizer.evidence.predict_visible`'s fields: the point delta, expected gain,
-#: probability of improvement, lower bound, or spread (the width of delta's bootstrap interval: how far the change
-#: moves the traces' weights, whatever the sign; a race keeps the best and drops the bad cheaply, so it gains from
-#: the candidates most likely to differ from the current: benchmarks/ranking_probe.py)
+#: what the visible slots rank by (`optimizer.evidence.predict_visible`'s fields); "spread" is the width of the
+#: predicted gain's interval: the changes most likely to differ from the current, which a race profits from
 RANK_BY = {"estimate": lambda c: c["delta"], "ei": lambda c: c["expected_gain"], "p-improve": lambda c: c["p_improve"],
            "lcb": lambda c: c["lower"], "spread": lambda c: c["upper"] - c["lower"]}
 PROGRESS = ("fresh", "accepted")
-#: `--invisible-ranker` orders besides an estimator: a random order of the pool, or one that gives the slots to the
-#: operators in turn (a random order of the operators, a random candidate of each): drawn uniformly, the share
-#: went mostly to behaviour-parameter changes, the operator that spawns the most invisible candidates and buys
-#: the least per run, and seldom to new states, which buy the most (benchmarks/ranker_in_search.py, section 4); in
-#: turns it raced no more new states from elite 947 (benchmarks/search_efficiency.py, arm cued-ops: not better)
-#: "history" ranks the pool by its operators' track record in this search (`history_order`): the search's form of
-#: the local-search reports' operator rankings (benchmarks/thesis_experiments.py, OPERATOR_RANKINGS)
+#: `--invisible-ranker` orders besides an estimator: random, the operators in turn, or their record in this search
 BLIND_ORDERS = ("random", "per-operator", "history")
 SHARE_POOLS = ("invisible", "open")
 TEST_MASTER = 2_147_483_647  # test seeds: derive_seeds(TEST_MASTER, n), the same for every search
@@ -38,7 +27,10 @@ TEST_MASTER = 2_147_483_647  # test seeds: derive_seeds(TEST_MASTER, n), the sam
 
 @dataclass(frozen=True)
 class SearchConfig:
-    """Everything that determines a search; stored in the log so that `--resume` needs nothing else."""
+    """Everything that determines a search; stored in the log so that `--resume` needs nothing else.
+
+    The field names are the `pfsm search` options with _ for -; docs/search.md says how each default was chosen.
+    """
 
     mission: str = "foraging"
     budget: int = 1000  # simulation runs the search may spend (the test runs at the end are extra)
@@ -47,58 +39,33 @@ class SearchConfig:
     runs: int = 10  # seeds an FSM must be measured on to be accepted (the same for every FSM)
     estimator: str = "dwis"  # an estimator name, or a ranker in RANKERS
     estimator_options: dict[str, Any] = field(default_factory=dict)
-    #: see RANK_BY; the first ranked slot by the probability of improvement, the second by the width of the predicted
-    #: gain's interval (a race profits from large changes, and D_WIS tells their sign: its point delta predicts what
-    #: these picks then measure in every mission); the one ranking that met the elite target over 10 seeds
-    #: (benchmarks/search_efficiency.py, arm cued-turns; the eleventh run)
-    rank_by: str = "p-improve+spread"
-    invisible_slots: int = 4  # of the top-k, for what the estimator cannot see (they buy more: ranker_in_search.py)
-    invisible_ranker: str = "random"  # or "per-operator" (BLIND_ORDERS), or an estimator that sees them, e.g. "model"
-    #: where the invisible share's slots draw from: "invisible" (the candidates the estimator cannot see) or
-    #: "open" (at random over every open candidate the ranked slots left, visible ones included, as the
-    #: random ranker draws: benchmarks/ranking_probe.py found no group, visible or invisible, that adds more
-    #: to a race than another, and the top D_WIS predictions adding least)
-    share_pool: str = "invisible"
+    rank_by: str = "p-improve+spread"  # keys of RANK_BY; several joined by + take the ranked slots in turns
+    invisible_slots: int = 4  # of the top-k, for what the estimator cannot see (behaviour changes, new states)
+    invisible_ranker: str = "random"  # or one of BLIND_ORDERS, or an estimator that sees them, e.g. "model"
+    share_pool: str = "invisible"  # the invisible share draws from: the invisible candidates, or every open one
     race_first: int = 2  # seeds of a race's first stage (0: no racing, every candidate on all --runs)
     race_alpha: float = 0.5  # level of the paired test that drops a candidate (0.5: as soon as it is behind)
     accept_alpha: float = 1.0  # level of the paired test a race winner must pass to count (1: any higher mean)
     population: int = 32  # random designs raced for the start when there is no --initial
     sideways: int = 3  # most consecutive sideways moves (a candidate equal to the current)
     restart_designs: int = 4  # perturbations of the best raced for a restart point (one is usually far worse)
-    #: restarts 1, 1 + n, 1 + 2n, ... start from a race among --population new random designs instead of
-    #: perturbations of the best, as irace samples afresh (0: never); an elite is a deep local optimum of the
-    #: single mutations, and climbs from random designs reached above it (benchmarks/search_efficiency.py)
-    diversify: int = 0
+    diversify: int = 0  # restarts 1, 1 + n, ... start from new random designs instead of the best (0: never)
     rebaseline: bool = True  # measure each new current on fresh seeds: its selecting seeds flatter it
-    #: read a candidate's run off the current's trace of the same seed where it provably does the same
-    #: (sim.replay): such runs cost no simulation and no budget, and a candidate that is the current on
-    #: every seed is not raced (half the elite search's runs went to those: benchmarks/search_efficiency.py)
-    replay: bool = True
-    #: with replay, also read off the current's trace a candidate that changes only parameters the runs
-    #: could not tell: the same module as simulated, a parameter that never acted on that seed, or an
-    #: exploration walk length under which every turn there lasts as it did (sim.replay); such changes took
-    #: a fifth of the elite search's runs (off: the benchmark's param-twins arm did not show a score gain)
-    replay_params: bool = False
-    #: drop a raced candidate once its runs on every seed so far are the current's, bit for bit: a change that
-    #: did not act there (an exploration walk length that never mattered) would only be raced on to a tie
-    #: (off by default while benchmarks/search_efficiency.py compares it)
-    drop_copies: bool = False
+    replay: bool = True  # read a run off the current's trace where the candidate provably does the same (sim.replay)
+    replay_params: bool = False  # also where only parameters changed that could not act on that seed
+    drop_copies: bool = False  # drop a raced candidate whose runs so far are all the current's, bit for bit
     seed: int = 0
     steps: int | None = None  # None: the mission's default_steps (set when the config is made)
     robots: int = 20
-    #: the operator mix (optimizer.mutations.MIXES); "cued" draws new states entered on an occasional cue of
-    #: their source: from elite 947 it lifted the median test score from 40.3 to 49.9 (benchmarks/search_efficiency.py)
-    mix: str | dict[str, float] = "cued"
+    mix: str | dict[str, float] = "cued"  # the operator mix (optimizer.mutations.MIXES), or operator -> weight
     max_states: int = 4
     patience: int = 8  # iterations without progress before restarting / stopping (0: never)
-    #: what counts as progress for --patience: "fresh" (a new current whose fresh-seed mean beats every
-    #: earlier current of this climb) or "accepted" (any accepted improvement, which noise also gives)
+    #: what counts as progress for --patience: "fresh" (a new current whose fresh-seed mean beats every earlier
+    #: current of this climb) or "accepted" (any accepted improvement, which noise also gives)
     progress: str = "fresh"
     restart: bool = True  # after `patience` failures, restart from a perturbed best instead of stopping
     initial: str | None = None  # AutoMoDe string; None: the winner of a race among random designs
-    #: the best currents by fresh-seed mean (and the start) measured again at the end on 2 x --runs new
-    #: seeds, the best of them returned: the best fresh mean of many currents flatters it (0: no final)
-    finalists: int = 0
+    finalists: int = 0  # the best currents measured again at the end on 2 x --runs new seeds (0: no final)
     test_runs: int = 30  # fresh seeds for the final score of the start and the best FSM (0: none)
 
     def __post_init__(self) -> None:
