@@ -414,6 +414,8 @@ COMMON_OPTIONS: dict[str, Any] = {
     "seed": 0,  # bootstrap seed
 }
 
+#: filled by the estimator modules as the package imports them (estimators/__init__.py): importing any
+#: `estimators.X` runs the package first, so every built-in is registered before a lookup
 _REGISTRY: dict[str, EstimatorInfo] = {}
 
 
@@ -426,12 +428,6 @@ def register_estimator(name: str, description: str, options: Mapping[str, Any] |
     return wrap
 
 
-def _load_builtins() -> None:
-    """Import the modules that register the built-in estimators (works without `estimators/__init__`)."""
-    import estimators.marginal  # noqa: F401
-    import estimators.model_based  # noqa: F401  (imports estimators.per_decision and estimators.seed first)
-
-
 def check_options(name: str, options: Mapping[str, Any]) -> dict[str, Any]:
     """Estimator `name`'s options with their defaults, every value checked: a bad one raises EstimatorError
     before any run (a search checks its ranker's options this way before it simulates)."""
@@ -439,7 +435,6 @@ def check_options(name: str, options: Mapping[str, Any]) -> dict[str, Any]:
 
 
 def get_estimator(name: str) -> EstimatorInfo:
-    _load_builtins()
     if name not in _REGISTRY:
         raise EstimatorError(f"unknown estimator {name!r}; known: {', '.join(sorted(_REGISTRY))}")
     return _REGISTRY[name]
@@ -447,7 +442,6 @@ def get_estimator(name: str) -> EstimatorInfo:
 
 def list_estimators() -> list[dict[str, Any]]:
     """Every registered estimator: name, description, its own options and the common ones, with defaults."""
-    _load_builtins()
     return [{"name": info.name, "description": info.description, "options": dict(info.options),
              "common_options": dict(COMMON_OPTIONS), "needs_rewards": info.needs_rewards}
             for info in _REGISTRY.values()]

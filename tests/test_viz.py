@@ -19,7 +19,7 @@ from sim.trace import Trace
 from tests.rrd_reader import load_rrd
 from viz import close_recording, open_recording, record_run, run_blueprint, state_labels
 from viz.arena import OUTSIDE_COLOUR, floor_image
-from viz.run import graph_layout
+from viz.graph_layout import graph_layout
 
 FSM3 = ("--nstates 3 --s0 0 --rwm0 5 --n0 2 --n0x0 0 --c0x0 5 --p0x0 0.25 --n0x1 1 --c0x1 0 --p0x1 0.5 "
         "--s1 1 --n1 1 --n1x0 0 --c1x0 3 --p1x0 2 --w1x0 1.5 --s2 2 --n2 1 --n2x0 0 --c2x0 5 --p2x0 0.1")
@@ -230,7 +230,7 @@ def crossing_edges(positions: dict, boxes: dict, edges: list[tuple[str, str]]) -
 def label_boxes(rrd, prefix: str) -> list[tuple[float, float, float, float]]:
     """The FSM graph's label boxes as the viewer gets them: the logged positions, and for each node the
     room a label needs (`label_size`) at its largest over the run."""
-    from viz.run import label_size
+    from viz.graph_layout import label_size
 
     graph = rrd[f"{prefix}/fsm"]
     sizes = np.array([[label_size(text) for text in row] for row in graph.columns["GraphNodes:labels"]]).max(axis=0)

@@ -14,7 +14,8 @@ import rerun: commands without `--rrd/--spawn/--connect` pay nothing. See docs/v
 from __future__ import annotations
 
 from viz.blueprints import run_blueprint, run_views, runs_blueprint, search_blueprint
-from viz.run import Timelines, record_run, record_simulations, state_labels
+from viz.graph_layout import state_labels
+from viz.run import Timelines, record_run, record_simulations
 from viz.search import SearchRecorder
 from viz.sinks import close_recording, open_recording, recording, wants_recording
 

@@ -12,6 +12,7 @@ from typing import TYPE_CHECKING
 from sim.fsm import FSM, parse_fsm
 from sim.missions.base import Arena, Mission
 from viz.arena import OUTSIDE_COLOUR, arena_of, view_bounds
+from viz.graph_layout import graph_layout
 
 if TYPE_CHECKING:
     import rerun.blueprint as rrb
@@ -50,8 +51,6 @@ def graph_view(origin: str, name: str, fsm: FSM | str | None = None) -> rrb.Grap
     """The FSM graph at the positions logged (no force layout), framed on its layout when `fsm` is given."""
     import rerun.blueprint as rrb
     import rerun.blueprint.archetypes as bpa
-
-    from viz.run import graph_layout
 
     bounds = None
     if fsm is not None:
