@@ -112,7 +112,7 @@ RANKER_OPTIONS: dict[str, dict[str, Any]] = {  # arm name -> SearchConfig option
     "random-cued": {"estimator": "random", "invisible_slots": 3, "mix": "cued"},
     "cued-all": {"mix": "cued-all"},  # the default, drawing both add_state and add_cued_state
     # cued, with its 2 ranked slots by probability of improvement and its 4 others at random over every open
-    # candidate (visible ones included): benchmarks/ranking_probe.py (the eighth run)
+    # candidate (visible ones included): benchmarks/analyses/ranking_probe.py (the eighth run)
     "cued-open": {"mix": "cued", "rank_by": "p-improve", "share_pool": "open"},
     "cued-pi": {"mix": "cued", "rank_by": "p-improve"},  # cued, its 2 ranked slots by probability of improvement
     "cued-spread": {"mix": "cued", "rank_by": "spread"},  # (the ninth run) ... by the width of delta's interval
@@ -125,7 +125,7 @@ RANKER_OPTIONS: dict[str, dict[str, Any]] = {  # arm name -> SearchConfig option
     # cued-turns, with a move that frees a place for a cued state at the state cap (remove one, add one)
     "turns-replace": {"mix": "cued-replace", "rank_by": "p-improve+spread"},
     # cued-turns, its invisible share ranked by the operators' mean gain on the search's races so far (the local-search
-    # reports' operator rankings, in a search: benchmarks/p_k_replicates.py)
+    # reports' operator rankings, in a search: benchmarks/analyses/p_k_replicates.py)
     "turns-history": {"mix": "cued", "rank_by": "p-improve+spread", "invisible_ranker": "history"},
     # cued-turns ranked by dawis: over 30 shelter neighbourhoods its top 3 beat dwis's by 45 points of the way from
     # random to perfect [13, 126], and it predicts 7 % of clearly harmful changes as gains there, dwis 22 %

@@ -6,7 +6,7 @@ optionally one age class: the *entry age* (`entry_age` edges: the steps since th
 state; AutoMoDe resets a module on entry, e.g. exploration's turn, so the world's answer depends on how
 long the module has run, and an entry, the target FSM's doing, resets it: `Chains.reset`) or the
 *landmark age* (`age` edges: the steps since the robot last stood on a non-gray floor, a stand-in for
-the position the traces do not hold; it failed its test, benchmarks/model_age.py).
+the position the traces do not hold; it failed its test, benchmarks/analyses/model_age.py).
 From the behaviour's traces we learn, per behaviour module m (behaviour code and the parameter the
 simulator uses), P(x_{t+1} | m run at t, x_t) and the reward rate R(m, x_t) = E[r_{t+1} | m, x_t]:
 in our simulator and in ARGoS the wheel command chosen at step t moves the robot before the sensing

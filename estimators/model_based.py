@@ -58,8 +58,9 @@ from estimators._envmodel import (
 
 MODEL_OPTIONS: dict[str, Any] = {"reward": "auto", "prior": 5.0, "k_clip": 5, "memory": True, "warmup": 6,
                                  "objective": "auto", "age": "", "entry_age": "auto"}
-# The entry age classes "auto" stands for unless `age` is set: chosen and preregistered in benchmarks/model_age.py
-# (--test entry), where they lifted the within-base Spearman on removals by +0.28 [0.04, 0.56] over 24 bases.
+# The entry age classes "auto" stands for unless `age` is set: chosen and preregistered in
+# benchmarks/analyses/model_age.py (--test entry), where they lifted the within-base Spearman on removals by
+# +0.28 [0.04, 0.56] over 24 bases.
 DEFAULT_ENTRY_AGE = (1, 2, 4, 16)
 OBJECTIVES = ("auto", "sum", "final")
 FINAL_WINDOW = 10  # a final level's rates come from the last 1/10 of the transitions

@@ -1,11 +1,11 @@
-"""benchmarks/dwis_time_confound.py: the weighted record-time shift on hand-computed groups."""
+"""benchmarks/analyses/dwis_time_confound.py: the weighted record-time shift on hand-computed groups."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from benchmarks import dwis_time_confound as tc
+from benchmarks.analyses import dwis_time_confound as tc
 
 
 def test_the_shift_is_the_weighted_less_the_plain_mean_time_averaged_over_groups_by_their_records():

@@ -1,4 +1,4 @@
-"""benchmarks/dwis_variants.py: its p_3 table agrees with the local-search reports' (no simulation)."""
+"""benchmarks/analyses/dwis_variants.py: its p_3 table agrees with the local-search reports' (no simulation)."""
 
 from __future__ import annotations
 
@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from benchmarks import dwis_variants as dv
 from benchmarks import thesis_experiments as te
+from benchmarks.analyses import dwis_variants as dv
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -1,4 +1,4 @@
-"""benchmarks/p_k_replicates.py on the committed foraging local-search results (no simulation)."""
+"""benchmarks/analyses/p_k_replicates.py on the committed foraging local-search results (no simulation)."""
 
 from __future__ import annotations
 
@@ -8,8 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from benchmarks import p_k_replicates as pkr
 from benchmarks import thesis_experiments as te
+from benchmarks.analyses import p_k_replicates as pkr
 from sim.errors import PfsmError
 
 COMMITTED = Path(__file__).resolve().parent.parent / "docs/results/local-search-foraging"

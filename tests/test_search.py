@@ -517,7 +517,7 @@ def test_an_open_share_draws_at_random_over_every_open_candidate_the_ranked_slot
 
 
 def test_the_ranker_track_record_is_the_spearman_of_its_candidates_first_stage_gains(tmp_path):
-    from benchmarks.ranker_in_search import read_search
+    from benchmarks.analyses.ranker_in_search import read_search
     from estimators import spearman
 
     config = SearchConfig(**{**SMALL, "budget": 120, "steps": 150, "top_k": 3, "invisible_slots": 1,

@@ -93,7 +93,7 @@ def test_paired_worse_aligns_seeds_and_calls_worse_only_when_every_pair_says_so(
 
 
 def test_ranking_probe_rules_and_pick_value_on_a_hand_made_neighbourhood():
-    from benchmarks.ranking_probe import pick_value, random_rule, ranked_then_random_rule, split_rule
+    from benchmarks.analyses.ranking_probe import pick_value, random_rule, ranked_then_random_rule, split_rule
 
     # 3 visible (deltas 3, 1, 2; p_improve 0.1, 0.9, 0.9: a tie the search breaks by delta), 2 invisible, 1 twin
     cands = [{"evidence": "visible", "delta": 3.0, "p_improve": 0.1}, {"evidence": "visible", "delta": 1.0,

@@ -1,4 +1,5 @@
-"""benchmarks/search_rule_p_k.py: p_k of an order with a group of ties, and its report from the committed CSVs."""
+"""benchmarks/analyses/search_rule_p_k.py: p_k of an order with a group of ties, and its report from the committed
+CSVs."""
 
 from __future__ import annotations
 
@@ -7,7 +8,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from benchmarks import search_rule_p_k as srp
+from benchmarks.analyses import search_rule_p_k as srp
 from estimators import p_k
 from optimizer.ranking import ranked_in_turns
 

@@ -539,7 +539,7 @@ def test_the_best_ranking_says_when_it_rests_on_fewer_bases():
 
 
 def test_the_split_half_check_by_hand():
-    from benchmarks.noise_ceiling_check import split_half
+    from benchmarks.analyses.noise_ceiling_check import split_half
 
     rng = np.random.default_rng(0)
     exact = np.repeat([[1.0], [2.0], [3.0]], 30, axis=1)  # no noise: either half ranks the targets as the other

@@ -21,8 +21,8 @@ test neither version saw.
 
 Two stages, so that the analysis needs no traces:
 
-    .venv/bin/python benchmarks/search_rule_p_k.py --mission shelter          # both stages
-    .venv/bin/python benchmarks/search_rule_p_k.py --mission shelter --from-csv
+    .venv/bin/python benchmarks/analyses/search_rule_p_k.py --mission shelter          # both stages
+    .venv/bin/python benchmarks/analyses/search_rule_p_k.py --mission shelter --from-csv
 
 The first reads each replicate's plan.json and its bases' stored runs (`--runs-root`, default
 benchmarks/runs: thesis/ for replicate 0, thesis-seed<N>/ for replicate N, as the reports' commands
@@ -41,12 +41,12 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]  # the repository: this file is benchmarks/analyses/
 sys.path.insert(0, str(ROOT))
 
-from benchmarks import dwis_variants as dv  # noqa: E402
-from benchmarks import p_k_replicates as pr  # noqa: E402
 from benchmarks import thesis_experiments as te  # noqa: E402
+from benchmarks.analyses import dwis_variants as dv  # noqa: E402
+from benchmarks.analyses import p_k_replicates as pr  # noqa: E402
 from estimators.metrics import _random_top_k_weights  # noqa: E402
 from optimizer.ranking import ranked_in_turns  # noqa: E402
 from sim.errors import PfsmError  # noqa: E402
@@ -152,7 +152,7 @@ def report(mission: str) -> str:
     hidden = int(te.invisible_to_is(rows).sum())
     point_vs_dwis = np.mean([abs(d["point"][0] - d["dwis"][0]) < 1e-12 for d in pooled])
     lines = [f"p_3(30) of the search's ranking rules, {mission} ({datetime.date.today()}; "
-             f"benchmarks/search_rule_p_k.py, from benchmarks/results/search_rule_{mission}.csv and the "
+             f"benchmarks/analyses/search_rule_p_k.py, from benchmarks/results/search_rule_{mission}.csv and the "
              f"local-search reports' results.csv)", "",
              f"{len(pooled)} neighbourhoods over {len(replicates)} replicates; {len(rows)} targets, {flat} flat to "
              f"D_WIS's paired bootstrap ({hidden} invisible by the reports' test, dwis predicting the base's mean).",

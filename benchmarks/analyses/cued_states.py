@@ -9,7 +9,7 @@ the evidence for them (optimizer.mutations.CUE_MAX_RATE).
 Resumable: every (FSM, seed) score is appended to benchmarks/runs/cued_states/scores.jsonl as it
 completes and never recomputed.
 
-    .venv/bin/python benchmarks/cued_states.py [--designs 300] [--workers 2]
+    .venv/bin/python benchmarks/analyses/cued_states.py [--designs 300] [--workers 2]
 """
 
 from __future__ import annotations
@@ -17,13 +17,13 @@ from __future__ import annotations
 import argparse
 import json
 import platform
+import sys
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from datetime import date
 from pathlib import Path
 
 import numpy as np
-from search_efficiency import ELITE_947  # this folder is the script's (sys.path[0])
 
 from optimizer.mutations import (
     MutationContext,
@@ -36,7 +36,12 @@ from optimizer.mutations import (
 from sim.fsm import emit_fsm, parse_fsm, remove_state
 from sim.runner import SimJob, derive_seeds, run_many, score_job
 
-HERE = Path(__file__).parent
+BENCHMARKS = Path(__file__).resolve().parents[1]  # benchmarks/: this file is benchmarks/analyses/
+ROOT = BENCHMARKS.parent
+sys.path.insert(0, str(ROOT))
+
+from benchmarks.search_efficiency import ELITE_947  # noqa: E402
+
 MISSION, RUNS, TRACE_RUNS = "foraging", 5, 10
 
 
@@ -62,7 +67,7 @@ def main() -> None:
     designs = {"add_state": draw(add_state, base, ctx, args.designs, 10),
                "add_cued_state": draw(add_cued_state, base, ctx, args.designs, 11)}
     seeds = derive_seeds(2, RUNS)
-    store = HERE / "runs" / "cued_states" / "scores.jsonl"
+    store = BENCHMARKS / "runs" / "cued_states" / "scores.jsonl"
     store.parent.mkdir(parents=True, exist_ok=True)
     done = {}
     if store.exists():
@@ -84,7 +89,7 @@ def main() -> None:
         return float(np.mean([done[text, s] for s in seeds]))
 
     start = mean(base_text)
-    lines = [f"# benchmarks/cued_states.py --designs {args.designs}: new states behind elite 947 without its "
+    lines = [f"# benchmarks/analyses/cued_states.py --designs {args.designs}: new states behind elite 947 without its "
              "stop state (foraging)",
              f"# {date.today()}, python {platform.python_version()}; {MISSION}, 2500 steps, 20 robots; "
              f"each design's mean over the same {RUNS} seeds; cue from {TRACE_RUNS} other runs of the base",
@@ -111,7 +116,7 @@ def main() -> None:
     calls = [json.loads(line) for line in sessions.read_text().splitlines()]
     lines.append(f"# wall {sum(c['wall_s'] for c in calls):.0f} s over {len(calls)} call(s), "
                  f"{sum(c['runs'] for c in calls)} runs scored ({', '.join(str(c['workers']) for c in calls)} workers)")
-    out = HERE / "results" / "cued_states.txt"
+    out = BENCHMARKS / "results" / "cued_states.txt"
     out.write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 

@@ -3,7 +3,7 @@
 The search ranks each neighbourhood's *visible* candidates by D_WIS and fills the rest of its
 top-k with *invisible* ones at random (optimizer.loop, `_select`). From random starts, the logs
 of benchmarks/search_efficiency.py show the ranked visible picks measuring worse than the
-visible candidates at large (benchmarks/ranker_in_search.py, section 1): this probe measures why,
+visible candidates at large (benchmarks/analyses/ranker_in_search.py, section 1): this probe measures why,
 and which selection rule buys the most.
 
 Bases: currents the `cued` searches of search_efficiency.py moved through (foraging from random
@@ -24,7 +24,7 @@ averaged over 200 draws; the interval is a 95% bootstrap over bases.
 
 Resumable: every (FSM, seed) score goes to benchmarks/runs/ranking_probe/scores.jsonl as it completes.
 
-    .venv/bin/python benchmarks/ranking_probe.py [--workers 2]     # about 37 min on 2 cores
+    .venv/bin/python benchmarks/analyses/ranking_probe.py [--workers 2]     # about 37 min on 2 cores
 """
 
 from __future__ import annotations
@@ -50,11 +50,11 @@ from sim.fsm import parse_fsm
 from sim.replay import replay_variant
 from sim.runner import SimJob, derive_seeds, run_many, score_job
 
-HERE = Path(__file__).parent
+BENCHMARKS = Path(__file__).resolve().parents[1]  # benchmarks/: this file is benchmarks/analyses/
 SCENARIOS = {"foraging-random": ("foraging", 4, (0.25, 0.6)), "foraging-elite": ("foraging", 4, (0.5,)),
              "aggregation-random": ("aggregation", 3, (0.25, 0.6)), "shelter-random": ("shelter", 3, (0.25, 0.6))}
 TRACE_RUNS, FRESH_RUNS, K, INVISIBLE_SLOTS, DRAWS, NEIGHBOURHOODS = 10, 8, 6, 4, 200, 3
-BASES = HERE / "results" / "ranking_probe_bases.json"
+BASES = BENCHMARKS / "results" / "ranking_probe_bases.json"
 PREDICTED = ("delta", "lower", "upper", "p_improve", "expected_gain")  # the prediction fields the rules read
 
 
@@ -76,7 +76,7 @@ def bases() -> list[dict]:
     out = []
     for name, (mission, searches, fractions) in SCENARIOS.items():
         for seed in range(searches):
-            log = HERE / "runs" / "search_efficiency" / "full" / name / "cued" / f"seed-{seed}" / "events.jsonl"
+            log = BENCHMARKS / "runs" / "search_efficiency" / "full" / name / "cued" / f"seed-{seed}" / "events.jsonl"
             for f, fsm in zip(fractions, climb_points(log, fractions), strict=True):
                 out.append({"scenario": name, "mission": mission, "search_seed": seed, "point": f, "fsm": fsm})
     BASES.write_text(json.dumps(out, indent=1) + "\n")
@@ -211,7 +211,7 @@ def main() -> None:
     ap.add_argument("--neighbourhoods", type=int, default=NEIGHBOURHOODS, help="neighbourhoods drawn per base")
     args = ap.parse_args()
     t0 = time.time()
-    run_dir = HERE / "runs" / "ranking_probe"
+    run_dir = BENCHMARKS / "runs" / "ranking_probe"
     run_dir.mkdir(parents=True, exist_ok=True)
     store, hoods = run_dir / "scores.jsonl", run_dir / "neighbourhoods.json"
     done: dict[tuple[str, str, int], float] = {}
@@ -255,7 +255,8 @@ def main() -> None:
 def report(all_bases: list[dict], keys: list[list[str]], cands: dict, done: dict, fresh: list[int],
            cost: str) -> None:
     half = FRESH_RUNS // 2
-    lines = [f"# benchmarks/ranking_probe.py: every open candidate of {len(keys[0])} neighbourhood(s) per base "
+    lines = [f"# benchmarks/analyses/ranking_probe.py: every open candidate of {len(keys[0])} neighbourhood(s) "
+             "per base "
              f"measured on {FRESH_RUNS} fresh seeds", f"# {date.today()}, python {platform.python_version()}; "
              f"2500 steps, 20 robots; predictions from {TRACE_RUNS} runs of the base (D_WIS, mix cued)", cost]
     by_scenario: dict[str, list[dict]] = {}
@@ -320,7 +321,7 @@ def report(all_bases: list[dict], keys: list[list[str]], cands: dict, done: dict
                     if len(seen := [c for c in cs if c["evidence"] == VISIBLE]) >= 5]
             cells.append(f"{key} {np.nanmean(rhos):+.2f}")
         lines.append(f"  {name:20s} {'; '.join(cells)} ({len(rhos)} neighbourhoods)")
-    out = HERE / "results" / "ranking_probe.txt"
+    out = BENCHMARKS / "results" / "ranking_probe.txt"
     out.write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 

@@ -15,8 +15,8 @@ replicates this script measures, from the stored traces (no simulation):
   (dwis_pred / base mean - 1, from the committed results.csv), and the shift among the clearly harmful
   targets D_WIS predicts as gains (`p_k_replicates.false_gains`' definition).
 
-    .venv/bin/python benchmarks/dwis_time_confound.py                 # every replicate of each mission
-    .venv/bin/python benchmarks/dwis_time_confound.py --replicates 0  # the first only
+    .venv/bin/python benchmarks/analyses/dwis_time_confound.py                 # every replicate of each mission
+    .venv/bin/python benchmarks/analyses/dwis_time_confound.py --replicates 0  # the first only
 
 Writes benchmarks/results/dwis_time_confound_<mission>.txt, and its per-target values beside it (.csv). The base
 runs come from each report's run directory (`dwis_variants.run_dir`); a missing run is an error
@@ -35,12 +35,12 @@ from pathlib import Path
 import numpy as np
 from scipy.stats import spearmanr
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]  # the repository: this file is benchmarks/analyses/
 sys.path.insert(0, str(ROOT))
 
-from benchmarks import dwis_variants as dv  # noqa: E402
-from benchmarks import p_k_replicates as pr  # noqa: E402
 from benchmarks import thesis_experiments as te  # noqa: E402
+from benchmarks.analyses import dwis_variants as dv  # noqa: E402
+from benchmarks.analyses import p_k_replicates as pr  # noqa: E402
 from estimators import Neighbourhood  # noqa: E402
 from estimators.seed import _dwis_records, _record_forward_weights, _record_log_weights  # noqa: E402
 from sim.errors import PfsmError  # noqa: E402
@@ -157,7 +157,8 @@ def main(argv: list[str] | None = None) -> Path:
             correlations += c
             rows += [{**x, "base": f"{x['base']}@{i}"} for x in r]
         out = args.out_dir / f"dwis_time_confound_{mission}.txt"
-        lines = [f"D_WIS's time confound, {mission} ({datetime.date.today()}; benchmarks/dwis_time_confound.py; "
+        lines = [f"D_WIS's time confound, {mission} ({datetime.date.today()}; "
+                 "benchmarks/analyses/dwis_time_confound.py; "
                  f"local-search replicates {chosen}; gamma {GAMMA}; no simulation)", "",
                  *mission_lines(mission, correlations, rows, te.SCALES["full"].steps),
                  f"Wall time {time.time() - started:.0f} s. Per target: {out.with_suffix('.csv').name}."]

@@ -49,9 +49,9 @@ Preregistered in the commit that added this paragraph, before any of it was comp
 better invisible-share ranker than the operators' record if `dwis+me` less `dwis+op`, pooled over the
 missions' 120 neighbourhoods, has a 95 % interval above 0.
 
-    .venv/bin/python benchmarks/model_age.py --test landmark   # writes benchmarks/results/model_age.txt
-    .venv/bin/python benchmarks/model_age.py --test entry      # writes benchmarks/results/model_entry_age.txt
-    .venv/bin/python benchmarks/model_age.py --local-search    # writes model_entry_age_local_search.txt
+    .venv/bin/python benchmarks/analyses/model_age.py --test landmark   # writes benchmarks/results/model_age.txt
+    .venv/bin/python benchmarks/analyses/model_age.py --test entry      # writes benchmarks/results/model_entry_age.txt
+    .venv/bin/python benchmarks/analyses/model_age.py --local-search    # writes model_entry_age_local_search.txt
 """
 
 from __future__ import annotations
@@ -63,12 +63,12 @@ import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]  # the repository: this file is benchmarks/analyses/
 sys.path.insert(0, str(ROOT))
 
-from benchmarks import dwis_variants as dv  # noqa: E402
-from benchmarks import p_k_replicates as pkr  # noqa: E402
 from benchmarks import thesis_experiments as te  # noqa: E402
+from benchmarks.analyses import dwis_variants as dv  # noqa: E402
+from benchmarks.analyses import p_k_replicates as pkr  # noqa: E402
 from sim.errors import PfsmError  # noqa: E402
 
 AGE, ENTRY_AGE = "20,100,400", "1,2,4,16"  # each fixed before any value was computed (the module's docstring)
@@ -140,9 +140,9 @@ def main(argv: list[str] | None = None) -> Path:
         with ProcessPoolExecutor(args.workers) as pool:
             lines = local_search(args.missions, args.runs_root, pool)
         header = [f"model entry_age={ENTRY_AGE} as the invisible share's ranker (issue 10; {datetime.date.today()}; "
-                  "benchmarks/model_age.py --local-search): p_3(30) as a share of the way from the random ranking "
-                  "to the perfect one, in %, 95% percentile-bootstrap interval over neighbourhoods; differences "
-                  "paired over the same neighbourhoods.", ""]
+                  "benchmarks/analyses/model_age.py --local-search): p_3(30) as a share of the way from the random "
+                  "ranking to the perfect one, in %, 95% percentile-bootstrap interval over neighbourhoods; "
+                  "differences paired over the same neighbourhoods.", ""]
         out.write_text("\n".join([*header, *lines, "", f"Wall time {time.time() - started:.0f} s."]) + "\n")
         return out
     candidates, filename = TESTS[args.test]
@@ -151,8 +151,9 @@ def main(argv: list[str] | None = None) -> Path:
     out = args.out or ROOT / "benchmarks/results" / filename
     started = time.time()
     lines = [f"The model family with an age class (issue 10, item 3, test {args.test!r}; {datetime.date.today()}; "
-             f"benchmarks/model_age.py): " + ", ".join(f"{n} = {e} " + " ".join(f"{k}={v}" for k, v in o.items())
-                                                       for n, (e, o) in candidates.items()),
+             "benchmarks/analyses/model_age.py): "
+             + ", ".join(f"{n} = {e} " + " ".join(f"{k}={v}" for k, v in o.items())
+                         for n, (e, o) in candidates.items()),
              "", "Within-base Spearman per kind, 95% percentile-bootstrap interval over bases (bases counted); "
              "differences paired over the same bases; NSE medians.", ""]
     names = (*candidates, *COMPARED)

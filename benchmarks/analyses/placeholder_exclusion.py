@@ -1,6 +1,6 @@
 """Does pfsm's placement need ARGoS's placeholder exclusion? The effect on the start and on the score.
 
-Usage: python benchmarks/placeholder_exclusion.py [--runs 300] [--workers 2]
+Usage: python benchmarks/analyses/placeholder_exclusion.py [--runs 300] [--workers 2]
 
 ARGoS's MoveRobots places the robots one by one and redraws a position that collides with a robot
 still at its placeholder; with demiurge's placeholders (robot 1 at (0, -0.4), the rest stacked at
@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]  # the repository: this file is benchmarks/analyses/
 sys.path.insert(0, str(ROOT))
 
 from sim.engine import initial_poses as _PLAIN  # noqa: E402

@@ -9,7 +9,7 @@ way from the random ranking to the perfect one, per replicate and pooled, with 9
 over the neighbourhoods. The best of 13 estimators on the same data leans high, so the honest test of
 "the best" is the held-out one: picked on the first replicate, measured on the others.
 
-    .venv/bin/python benchmarks/p_k_replicates.py --mission foraging
+    .venv/bin/python benchmarks/analyses/p_k_replicates.py --mission foraging
 
 Writes benchmarks/results/p_k_replicates_<mission>.txt.
 """
@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]  # the repository: this file is benchmarks/analyses/
 sys.path.insert(0, str(ROOT))
 
 from benchmarks import thesis_experiments as te  # noqa: E402
@@ -120,7 +120,7 @@ def false_gains(rows: list[dict], estimator: str) -> tuple[float, int]:
     return (gains / len(harmful) if harmful else math.nan), len(harmful)
 
 
-#: rankings without reward information (added 2026-12-24, after benchmarks/dwis_time_confound.py found D_WIS's
+#: rankings without reward information (added 2026-12-24, after benchmarks/analyses/dwis_time_confound.py found D_WIS's
 #: predicted gains tracking how far a target's weights move from the base's): each puts the targets importance
 #: sampling sees above the others (at the base's mean), and orders them by -> the column named (None: all tied)
 UNINFORMED = {"visible-first": None, "closest-first": "dwis_ess", "dwis-visible-first": "dwis_pred"}
@@ -151,7 +151,7 @@ def report(mission: str, dirs: list[Path]) -> str:
     pooled = [r for rows in replicates for r in rows]
     n = [len({r["base"] for r in rows}) for rows in replicates]
     lines = [f"p_3(30) over replicated local-search analyses, {mission} ({datetime.date.today()}; "
-             f"benchmarks/p_k_replicates.py, from the committed results.csv, no simulation)", "",
+             f"benchmarks/analyses/p_k_replicates.py, from the committed results.csv, no simulation)", "",
              "Replicates: " + "; ".join(f"{d.name} ({k} neighbourhoods)" for d, k in zip(dirs, n, strict=True)),
              f"Cells: share of the way from the random ranking to the perfect one of the mean p_3, in %, with its "
              f"95% percentile-bootstrap interval over neighbourhoods. Target: at least {te.P3_TARGET:.0%}.", ""]

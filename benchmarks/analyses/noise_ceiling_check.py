@@ -9,7 +9,7 @@ split-half Spearman too: two independent measurements around the true means, eac
 times the 30-run standard error. Where the model's prediction and the observed value agree, its
 ceilings are trustworthy; where the observed value is higher, the model's shrinkage is too strong.
 
-    .venv/bin/python benchmarks/noise_ceiling_check.py   # reads benchmarks/runs/thesis/full; no simulation
+    .venv/bin/python benchmarks/analyses/noise_ceiling_check.py   # reads benchmarks/runs/thesis/full; no simulation
 
 Writes benchmarks/results/noise_ceiling_check.txt.
 """
@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]  # the repository: this file is benchmarks/analyses/
 sys.path.insert(0, str(ROOT))
 
 from estimators import denoised_means  # noqa: E402
@@ -86,7 +86,8 @@ def check(runs_dir: Path, results_dir: Path) -> list[str]:
 
 def main() -> None:
     runs_dir, results_dir = ROOT / "benchmarks/runs/thesis/full", ROOT / "docs/results"
-    lines = [f"# benchmarks/noise_ceiling_check.py, {datetime.date.today().isoformat()}: split-half within-base "
+    lines = [f"# benchmarks/analyses/noise_ceiling_check.py, {datetime.date.today().isoformat()}: "
+             "split-half within-base "
              f"Spearman (15 runs against the other 15, {SPLITS} random halvings per base, averaged over bases) "
              "observed on the thesis experiments' stored runs, and as the noise-ceiling model predicts it "
              f"({DRAWS} simulated pairs of half-measurements around each base's denoised means)", ""]

@@ -14,7 +14,7 @@ benchmarks/runs/search_efficiency/full). Two questions:
    Per slot (each arm) and per mutation operator (every arm of a scenario pooled): the candidates raced,
    the runs they cost and the fresh gain their accepted improvements bought per 100 of those runs.
 
-    .venv/bin/python benchmarks/ranker_in_search.py            # writes benchmarks/results/ranker_in_search.txt
+    .venv/bin/python benchmarks/analyses/ranker_in_search.py            # writes benchmarks/results/ranker_in_search.txt
 """
 
 from __future__ import annotations
@@ -31,7 +31,8 @@ from scipy.stats import spearmanr
 
 from optimizer.mutations import operator_of
 
-HERE = Path(__file__).parent
+BENCHMARKS = Path(__file__).resolve().parents[1]  # benchmarks/: this file is benchmarks/analyses/
+ROOT = BENCHMARKS.parent
 PREDICTIONS = ("expected_gain", "p_improve", "delta", "spread")  # spread: upper - lower (logged since the ninth run)
 
 
@@ -98,10 +99,10 @@ def spearman_ci(x: np.ndarray, y: np.ndarray, rng: np.random.Generator, n_boot: 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--runs-dir", type=Path, default=HERE / "runs" / "search_efficiency" / "full")
-    parser.add_argument("--out", type=Path, default=HERE / "results" / "ranker_in_search.txt")
+    parser.add_argument("--runs-dir", type=Path, default=BENCHMARKS / "runs" / "search_efficiency" / "full")
+    parser.add_argument("--out", type=Path, default=BENCHMARKS / "results" / "ranker_in_search.txt")
     args = parser.parse_args()
-    shown = args.runs_dir.relative_to(HERE.parent) if args.runs_dir.is_relative_to(HERE.parent) else args.runs_dir
+    shown = args.runs_dir.relative_to(ROOT) if args.runs_dir.is_relative_to(ROOT) else args.runs_dir
     lines = [f"# ranker_in_search.py over {shown}: finished searches that rank with an estimator; no simulation",
              "# 1. visible candidates: predicted gain vs measured first-stage paired gain "
              "(Spearman rho [95% bootstrap])"]

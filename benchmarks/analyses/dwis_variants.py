@@ -60,7 +60,7 @@ replicate, 8 x 30 a prediction experiment; the simulator is deterministic, and `
 must equal the committed dwis_pred, which is checked); the targets' measured means are the committed
 results.csv's.
 
-    .venv/bin/python benchmarks/dwis_variants.py   # writes benchmarks/results/dwis_variants_<mission>.txt
+    .venv/bin/python benchmarks/analyses/dwis_variants.py   # writes benchmarks/results/dwis_variants_<mission>.txt
 """
 
 from __future__ import annotations
@@ -77,11 +77,11 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]  # the repository: this file is benchmarks/analyses/
 sys.path.insert(0, str(ROOT))
 
-from benchmarks import p_k_replicates as pkr  # noqa: E402
 from benchmarks import thesis_experiments as te  # noqa: E402
+from benchmarks.analyses import p_k_replicates as pkr  # noqa: E402
 from estimators import group_bootstrap_interval, within_spearman  # noqa: E402
 from estimators._core import Neighbourhood  # noqa: E402
 from optimizer.run_store import RunStore  # noqa: E402
@@ -204,7 +204,8 @@ def main(argv: list[str] | None = None) -> Path:
     args = ap.parse_args(argv)
     names = (*VARIANTS, *COMPARED)  # the rankings with a <name>_pred column
     ranked = (*VARIANTS, *OPERATOR_VARIANTS)  # the candidates, each set against COMPARED
-    header = [f"Preregistered D_WIS variants against D_WIS ({datetime.date.today()}; benchmarks/dwis_variants.py; "
+    header = [f"Preregistered D_WIS variants against D_WIS ({datetime.date.today()}; "
+             "benchmarks/analyses/dwis_variants.py; "
              f"held out from replicate {HELD_OUT_FROM}): "
              + ", ".join([*(f"{n} = dwis {o}" for n, o in VARIANTS.items()),
                           *(f"{n} = {v} with the operators' record where IS sees nothing"
