@@ -61,8 +61,9 @@ class EventLog:
         self._fh.close()
 
 
-def read_config(out_dir: Path) -> SearchConfig:
+def read_config(out_dir: str | Path) -> SearchConfig:
     """The configuration stored in a run directory's log (for `--resume`)."""
+    out_dir = Path(out_dir)
     path = out_dir / "events.jsonl"
     try:
         first = json.loads(path.read_text().splitlines()[0])

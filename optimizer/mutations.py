@@ -215,7 +215,7 @@ def add_state(fsm: FSM, rng: np.random.Generator, ctx: MutationContext) -> Varia
 #: it fires on at most this share of the source's steps. Rarer entries never happen (a no-op); more
 #: frequent ones take the robots off the source's behaviour for good. In foraging, behind a state of
 #: elite 947, 300 new states drawn this way scored 28.3 on average against 20.2 for 300 random ones, and
-#: fell below half the start's score in 30 % of the draws against 52 % (benchmarks/cued_states.py)
+#: fell below half the start's score in 30 % of the draws against 52 % (benchmarks/analyses/cued_states.py)
 CUE_MAX_RATE = 0.1
 
 
@@ -452,7 +452,7 @@ MIXES: dict[str, dict[str, float]] = {
     "all": {name: 1.0 for name in ("vary_params", *_KUCKLING)},
     # every operator, add_state and change_behaviour drawn three times as often: in every mission of the
     # fourth full benchmark one of them bought the most fresh-seed score per run and both were in the top 5
-    # (benchmarks/ranker_in_search.py, section 4)
+    # (benchmarks/analyses/ranker_in_search.py, section 4)
     "structural": {name: 3.0 if name in ("add_state", "change_behaviour") else 1.0
                    for name in ("vary_params", *_KUCKLING)},
     # `all` with `add_cued_state` in place of `add_state` (benchmarks/search_efficiency.py, arm `cued`)

@@ -56,7 +56,7 @@ def initial_poses(rng: np.random.Generator, robots: int, walls: S.WallSet, radiu
 
     `waiting`: where the robots not yet placed wait, as ARGoS's placeholders do (demiurge stacks them
     at (0.4, -0.6)); every robot but the last also redraws when it overlaps that point. pfsm's runs
-    leave it None (docs/missions.md: benchmarks/placeholder_exclusion.py measured its effect)."""
+    leave it None (docs/missions.md: benchmarks/analyses/placeholder_exclusion.py measured its effect)."""
     xs, ys, thetas = np.zeros(robots), np.zeros(robots), np.zeros(robots)
     for i in range(robots):
         for _ in range(PLACEMENT_TRIES):
