@@ -38,7 +38,7 @@ Arms (--scale full: 2500 steps, 20 robots, --runs 10):
                       both defined after the twelfth run, not yet run)
     aggregation, shelter: from random starts, 3 seeds, budget 1000: default, random, irace
 Arms (--scale chocolate: 1200 steps, 20 robots, --runs 10): aac, cfa, lcn and spc from random starts, 10
-    search seeds, budget 2000: default, random, irace
+    search seeds, budget 2000: default, random, irace, optuna (Optuna's TPE, benchmarks/optuna_tpe/)
     cued-open and cued-pi (the eighth run: --rank-by p-improve, cued-open also --share-pool open); cued-spread
     and cued-turns (the ninth run: --rank-by spread, and p-improve+spread; the tenth ran cued-turns in every
     scenario, and aggregation and shelter with `--seeds 10 --arms random-cued cued-pi cued-turns`)
@@ -190,7 +190,7 @@ SCALES = {
     # the Chocolate benchmark's four new missions at the study's 120 s, from random starts (issue 40); the arms
     # are the search's default, the random order of the same loop, and irace
     "chocolate": Scale(1200, 20, 10, 30, tuple(
-        Scenario(f"{mission}-random", mission, 2000, 10, ("default", "random", "irace"))
+        Scenario(f"{mission}-random", mission, 2000, 10, ("default", "random", "irace", "optuna"))
         for mission in ("aac", "cfa", "lcn", "spc"))),
     "small": Scale(400, 20, 4, 10, (
         Scenario("foraging-random", "foraging", 120, 2, ("default", "random")),
@@ -343,6 +343,11 @@ def run_arm(scenario: Scenario, arm: str, seed: int, scale: Scale, runs_dir: Pat
 
         budget = max(scenario.budget, IRACE_MIN_BUDGET)
         run_irace(scenario.mission, budget, seed + 1, out, steps=scale.steps, robots=scale.robots)
+    elif arm == "optuna":
+        from benchmarks.optuna_tpe.run_tpe import run_tpe
+
+        run_tpe(scenario.mission, scenario.budget, seed + 1, out, steps=scale.steps, robots=scale.robots,
+                executor=pool)
     else:
         config = SearchConfig(mission=scenario.mission, budget=scenario.budget, runs=scale.runs, seed=seed,
                               steps=scale.steps, robots=scale.robots, initial=scenario.initial, test_runs=0,
@@ -362,11 +367,15 @@ def trajectory_of(arm: str, out: Path) -> list[tuple[int, str]]:
         from benchmarks.irace.run_irace import trajectory
 
         return trajectory(out)
+    if arm == "optuna":
+        from benchmarks.optuna_tpe.run_tpe import trajectory as tpe_trajectory
+
+        return tpe_trajectory(out)
     return search_trajectory(out)
 
 
 def finished(arm: str, out: Path) -> bool:
-    if arm == "irace":
+    if arm in ("irace", "optuna"):
         return (out / "result.json").exists()
     return (out / "events.jsonl").exists() and '"event": "end"' in (out / "events.jsonl").read_text()
 
@@ -513,6 +522,8 @@ def targets(figure: dict[str, dict[str, tuple[list[int], np.ndarray]]],
                                               seeds_of[scenario][random_]))
     for random_ in ("random-cued", "random"):  # is the gain over irace the loop's, whatever its order?
         out += _shifts_over_irace(figure, random_)
+    for arm in ("default", "random"):  # the second peer
+        out += _shifts_over_irace(figure, arm, "optuna")
     for challenger in CHALLENGERS:  # a candidate default, paired seed by seed with the default in both directions
         for scenario, arms in figure.items():
             if challenger in arms and DEFAULT_ARM in arms:
@@ -533,14 +544,15 @@ CHALLENGERS = ("turns-history", "turns-dawis")  # issue 10's candidates: the inv
 #                                                  record (p_3's dwis+op), and the ranker dawis
 
 
-def _shifts_over_irace(figure: dict[str, dict[str, tuple[list[int], np.ndarray]]], arm: str) -> list[str]:
-    """`_shift` of `arm` over irace at the middle and the end of each random-start scenario: irace shares no seeds
-    with the loop, so the interval is unpaired."""
+def _shifts_over_irace(figure: dict[str, dict[str, tuple[list[int], np.ndarray]]], arm: str,
+                       peer: str = "irace") -> list[str]:
+    """`_shift` of `arm` over a peer (irace, optuna) at the middle and the end of each random-start scenario: the
+    peers share no seeds with the loop, so the interval is unpaired. Minimised missions: on pfsm's objective."""
     out = []
     for scenario, arms in figure.items():
-        if arm in arms and "irace" in arms and scenario.endswith("-random"):
+        if arm in arms and peer in arms and scenario.endswith("-random"):
             points = arms[arm][0]
-            out.append(f"- {scenario}: {arm} " + _shift(arms[arm], arms["irace"], "irace",
+            out.append(f"- {scenario}: {arm} " + _shift(arms[arm], arms[peer], peer,
                                                         [points[len(points) // 2 - 1], points[-1]]))
     return out
 
@@ -628,7 +640,8 @@ def _bands(a: tuple[float, float, float, int], b: tuple[float, float, float, int
 #: the arms the figure draws (the tables have every arm), with their legend: a dozen overlapping bands hid the
 #: default's curve, and tab10 gave two arms of a panel the same colour
 PLOTTED = {"cued-turns": "default (mix cued, p-improve+spread)", "cued-pi": "mix cued, p-improve (previous default)",
-           "random-cued": "random (mix cued)", "random": "random (mix all)", "irace": "irace 3.5"}
+           "random-cued": "random (mix cued)", "random": "random (mix all)", "irace": "irace 3.5",
+           "optuna": "Optuna TPE"}
 
 
 def _plot(figure: dict[str, dict[str, tuple[list[int], np.ndarray]]], path: Path) -> None:
