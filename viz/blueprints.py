@@ -36,11 +36,11 @@ def whole_timeline() -> rrb.TimeAxis:
     return rrb.TimeAxis(view_range=everything)
 
 
-def _series(origin: str, name: str, legend: bool = True) -> rrb.TimeSeriesView:
+def _series(origin: str, name: str, legend: bool = True, corner: str = "LeftTop") -> rrb.TimeSeriesView:
     import rerun.blueprint as rrb
 
     return rrb.TimeSeriesView(origin=origin, name=name, axis_x=whole_timeline(),
-                              plot_legend=rrb.PlotLegend("LeftTop", visible=legend))
+                              plot_legend=rrb.PlotLegend(corner, visible=legend))
 
 
 def _fsm(fsm: FSM | str) -> FSM:
@@ -161,7 +161,7 @@ def search_blueprint(accepted: Sequence[tuple[str, str]] = (), root: str = "sear
                                 visual_bounds=None if scatter_bounds is None else
                                 rrb.VisualBounds2D(x_range=scatter_bounds[0], y_range=scatter_bounds[1]))
     plots = rrb.Vertical(
-        _series(f"{root}/scores", "measured score vs simulations"),
+        _series(f"{root}/scores", "measured score vs simulations", corner="RightBottom"),  # scores rise: free
         rrb.Tabs(scatter, _series(f"{root}/estimate_error", "prediction error (predicted - measured gain)",
                                   legend=False)),
         rrb.Tabs(rrb.BarChartView(origin=f"{root}/neighbourhood/predictions",
@@ -182,8 +182,10 @@ def search_blueprint(accepted: Sequence[tuple[str, str]] = (), root: str = "sear
                           TextLogColumn("EntityPath", visible=False)]))
     if accepted:
         fsms = list(fsms) + [None] * (len(accepted) - len(fsms))
-        runs = rrb.Tabs(*[replay_views(p, n, f, mission) for (p, n), f in zip(accepted, fsms, strict=True)],
-                        active_tab=len(accepted) - 1)
+        # newest first: the tab it opens on is the latest accepted FSM, at the left of the strip where it shows
+        runs = rrb.Tabs(*[replay_views(p, n, f, mission) for (p, n), f in reversed(list(zip(accepted, fsms,
+                                                                                           strict=True)))],
+                        active_tab=0)
         top = rrb.Horizontal(plots, runs, texts, column_shares=[1.8, 2.8, 1.0])
     else:
         top = rrb.Horizontal(plots, texts, column_shares=[2, 1])
