@@ -252,7 +252,7 @@ def test_recorder_on_scripted_events_logs_decisions_scatter_and_replays(tmp_path
                                                                                            []]
     assert np.ravel(bars.columns["BarChart:abscissa"][0][0]["buffer"]).tolist() == [0.5, 1.5, 2.5]  # ranks 1..3
     ranking = rrd["search/neighbourhood/ranking"].columns["TextDocument:text"]  # the bars' names
-    assert "| 1 | m8 | +1 | 80 | visible |" in ranking[0][0] and "| 3 | m7 | -1 | 70 |  |" in ranking[0][0]
+    assert "1. **+1**, ESS 80, raced (visible): m8" in ranking[0][0] and "3. **-1**, ESS 70: m7" in ranking[0][0]
     assert "also raced (not visible, or not in the top): m9 [invisible]" in ranking[0][0]
     ess = rrd["search/neighbourhood/ess"]  # in the same order; none in iteration 2 (an ESS missing)
     assert ess.times["iteration"] == [1, 3]

@@ -1,10 +1,9 @@
 #!/usr/bin/env bash
-# The README's pictures: a run of FSM 455 (5 states) and a short search, recorded and rendered in
+# The README's pictures: a run of FSM 455 (5 states) and `make run`'s search, recorded and rendered in
 # rerun's viewer. A development tool, not part of `make test`. Needs a Vulkan driver (Debian: apt-get
-# install mesa-vulkan-drivers; XVFB=1 also needs xvfb). Takes a few minutes (the search runs 200
-# simulations of 1200 steps, from a race of random designs, every top-k slot given to a candidate the
-# estimator sees, so that the estimate-vs-measured plot fills). Recordings are kept in runs/screenshots
-# (delete them to record again).
+# install mesa-vulkan-drivers; XVFB=1 also needs xvfb). The search picture is of `make run`'s own
+# recording (runs/demo/search.rrd; run `make run` first, ~3 minutes), on the view a user sees when
+# they open it. Recordings are kept in runs/screenshots (delete them to record again).
 #
 #   tools/screenshots.sh [OUT_DIR]          # default docs/img
 #
@@ -22,12 +21,9 @@ mkdir -p "$OUT" "$REC"
 
 FSM455=$(head -1 tests/data/chocolate_foraging_elites.txt | sed 's/^--fsm-config [0-9]* *//')
 [ -f "$REC/run.rrd" ] || pfsm simulate -m foraging --fsm "$FSM455" --runs 1 --rrd "$REC/run.rrd" > /dev/null
-[ -f "$REC/search.rrd" ] || pfsm search --mission foraging --budget 200 --runs 5 --steps 1200 --top-k 3 \
-    --invisible-slots 0 --neighbours 20 --test-runs 5 --workers 2 --seed 4 --out "$REC/search" \
-    --rrd "$REC/search.rrd" > /dev/null
-BUDGET=$(python -c "import json,sys; print(json.loads(open('$REC/search/events.jsonl').readlines()[-1])['budget_used'])")
+[ -f runs/demo/search.rrd ] || { echo "run make run first: it writes runs/demo/search.rrd" >&2; exit 2; }
 
-shot() {  # shot RRD PNG TIMELINE AT
+shot() {  # shot RRD PNG [TIMELINE AT]
     if [ "${XVFB:-0}" = 1 ]; then
         Xvfb :99 -screen 0 1920x1080x24 -extension Composite > /dev/null 2>&1 & local xvfb=$!
         sleep 2
@@ -35,7 +31,7 @@ shot() {  # shot RRD PNG TIMELINE AT
         kill "$xvfb"
         python -c "from PIL import Image; im = Image.open('$2'); im.thumbnail((1920, 1920)); im.save('$2')"
     else
-        python tools/screenshot.py "$1" "$2" --timeline "$3" --at "$4" 2> /dev/null
+        python tools/screenshot.py "$1" "$2" ${3:+--timeline "$3" --at "$4"} --settle "${SETTLE:-30}" 2> /dev/null
     fi
     # a palette PNG: the viewer's flat colours survive, the file shrinks to a few hundred KB
     python -c "from PIL import Image; Image.open('$2').convert('RGB').quantize(256).save('$2', optimize=True)"
@@ -43,4 +39,4 @@ shot() {  # shot RRD PNG TIMELINE AT
 }
 
 shot "$REC/run.rrd" "$OUT/run.png" step 1500
-shot "$REC/search.rrd" "$OUT/search.png" simulations "$BUDGET"
+shot runs/demo/search.rrd "$OUT/search.png"  # no time given: where the viewer opens it (the search's end)

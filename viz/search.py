@@ -87,14 +87,16 @@ def _ranking(iteration: int, candidates: list[dict[str, Any]], ranked: list[dict
     ESS and the slot each raced one got."""
     slot_of = {id(candidates[i]): slot for i, slot in zip(chosen, slots, strict=True)}
     shown = ranked[:top]
-    rows = [f"| {r} | {c['label']} | {float(c['delta']):+.4g} | {_fmt(c.get('ess'))} | {slot_of.get(id(c), '')} |"
+    # a list, not a table: a narrow panel wraps an item, where a table cut its last columns (names or numbers)
+    rows = [f"{r}. **{float(c['delta']):+.4g}**, ESS {_fmt(c.get('ess'))}"
+            + (f", raced ({slot_of[id(c)]})" if id(c) in slot_of else "") + f": {c['label']}"
             for r, c in enumerate(shown, start=1)]
     more = [f"\n... and {len(ranked) - top} more visible"] if len(ranked) > top else []
     others = [f"{candidates[i]['label']} [{slot}]" for i, slot in zip(chosen, slots, strict=True)
               if all(candidates[i] is not c for c in shown)]
     return "\n".join([f"**iteration {iteration}**: {len(ranked)} of {len(candidates)} neighbours visible to the "
                       f"estimator; the top {min(top, len(ranked))} by predicted gain over the current", "",
-                      "| rank | candidate | predicted gain | ESS | raced |", "|---|---|---|---|---|", *rows, *more,
+                      "rank. **predicted gain**, ESS, raced (slot): candidate", "", *rows, *more,
                       "", f"also raced (not visible, or not in the top): {', '.join(others) or 'none'}"])
 
 
