@@ -410,3 +410,16 @@ def test_cli_rejects_bad_sinks_before_simulating(tmp_path):
     with pytest.raises(SystemExit) as exit_info:
         main(["simulate", "-m", "foraging", "--fsm", FSM, "--rrd", str(tmp_path)])
     assert exit_info.value.code == 2
+
+
+def test_an_empty_estimate_plot_says_why(tmp_path):
+    """A search whose visible candidates never reach all seeds leaves the scatter empty: a note in the frame says
+    why; a search with points has none (the note is static, as the frame: a finished file shows the end)."""
+    options = ["search", "--mission", "aggregation", "--budget", "9", "--top-k", "2", "--neighbours", "4",
+               "--runs", "3", "--steps", "40", "--robots", "5", "--seed", "3", "--population", "3",
+               "--test-runs", "2", "--json", "--out", str(tmp_path / "s"), "--rrd", str(tmp_path / "s.rrd")]
+    invoke(*options)
+    rrd = load_rrd(tmp_path / "s.rrd")
+    has_points = "search/estimate_vs_measured/plot/points" in rrd.entities
+    note = rrd["search/estimate_vs_measured/frame/empty"].static.get("Points2D:labels")
+    assert not has_points and note[0].startswith("no visible candidate raced to all seeds yet")  # this config: none

@@ -28,12 +28,13 @@ DIAGONAL = (160, 160, 160)
 def log_framed_scatter(rec: rr.RecordingStream, root: str, xy: npt.ArrayLike, *, colours: Sequence[Colour],
                        labels: Sequence[str], x_title: str, y_title: str, legend: Sequence[tuple[str, Colour]],
                        diagonal: str = "predicted = measured", zero_lines: bool = False,
-                       static_points: bool = False) -> None:
+                       static_points: bool = False, empty: str | None = None) -> None:
     """Points (x, y) with the diagonal y = x, named `diagonal` (and, with `zero_lines`, the lines x = 0 and y = 0).
 
     The frame and the transform are static, re-logged with each call: a finished file shows the final
     range at every time, so nothing rescales as the time cursor moves. `static_points`: the points too
-    (a fixed figure) instead of at the current time (a growing scatter).
+    (a fixed figure) instead of at the current time (a growing scatter). `empty`: a note drawn in the middle of
+    the frame while there is no point (at the time of each call), saying why the plot is empty.
     """
     import rerun as rr
 
@@ -67,6 +68,13 @@ def log_framed_scatter(rec: rr.RecordingStream, root: str, xy: npt.ArrayLike, *,
     rec.log(f"{frame}/titles", rr.Points2D([(PLOT_W / 2, 0.17), (0.8, -PLOT_H - 0.12)],
                                            labels=[f"{x_title} →", f"↑ {y_title}"], radii=[-0.5], colors=[TEXT],
                                            show_labels=True), static=True)
+    if empty is not None:
+        note = f"{frame}/empty"
+        if len(xy):  # static, as the frame: a finished file shows the note only if it never got a point
+            rec.log(note, rr.Clear(recursive=False), static=True)
+        else:
+            rec.log(note, rr.Points2D([(PLOT_W / 2, -PLOT_H / 2)], labels=[empty], radii=[-0.5], colors=[TEXT],
+                                      show_labels=True), static=True)
     x = PLOT_W + 0.8
     entries = [*legend, (f"line: {diagonal}", TEXT)]
     rec.log(f"{frame}/legend", rr.Points2D([(x, -PLOT_H + 0.05 + 0.25 * i) for i in range(len(entries))],

@@ -407,4 +407,6 @@ class SearchRecorder:
                            colours=[_NEW if it == self.iteration else _OLD for _, _, it, _ in self.points],
                            labels=[f"it {it}: {label}" for _, _, it, label in self.points],
                            x_title="predicted gain over the current", y_title="measured gain over the current",
-                           legend=[("this iteration", _NEW), ("earlier iterations", _OLD)], zero_lines=True)
+                           legend=[("this iteration", _NEW), ("earlier iterations", _OLD)], zero_lines=True,
+                           empty="no visible candidate raced to all seeds yet:\nthe ranked picks were dropped "
+                                 "early,\nor the raced ones were invisible\nto the estimator")
