@@ -211,7 +211,7 @@ def test_recorder_on_scripted_events_logs_decisions_scatter_and_replays(tmp_path
     currents = (FSM3, fsm[8], fsm[9], fsm[12])  # population winner, improvement, sideways move, restart
     assert calls == [(f, "foraging", 11, T, R, True) for f in currents]  # first seed, with poses
     rrd = load_rrd(tmp_path / "s.rrd")
-    assert rrd.blueprints == 5  # the first layout, then one more tab after each replay
+    assert rrd.blueprints == 6  # the first layout, one more tab after each replay, and the final score range
     for k in range(4):
         assert rrd[f"search/accepted/{k}/arena/robots"].rows == {f"accepted_{k}_step": T, f"accepted_{k}_time": T,
                                                                  "replay_step": T, "simulations": 1, "iteration": 1}

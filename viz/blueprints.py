@@ -36,10 +36,12 @@ def whole_timeline() -> rrb.TimeAxis:
     return rrb.TimeAxis(view_range=everything)
 
 
-def _series(origin: str, name: str, legend: bool = True, corner: str = "LeftTop") -> rrb.TimeSeriesView:
+def _series(origin: str, name: str, legend: bool = True, corner: str = "LeftTop",
+            y_range: tuple[float, float] | None = None) -> rrb.TimeSeriesView:
     import rerun.blueprint as rrb
 
     return rrb.TimeSeriesView(origin=origin, name=name, axis_x=whole_timeline(),
+                              axis_y=None if y_range is None else rrb.ScalarAxis(range=y_range),
                               plot_legend=rrb.PlotLegend(corner, visible=legend))
 
 
@@ -149,11 +151,13 @@ def replay_views(prefix: str, name: str, fsm: FSM | str | None, mission: str | M
 
 def search_blueprint(accepted: Sequence[tuple[str, str]] = (), root: str = "search", *,
                      fsms: Sequence[FSM | str | None] = (), mission: str | Mission | Arena | None = None,
-                     scatter_bounds: tuple[tuple[float, float], tuple[float, float]] | None = None) -> rrb.Blueprint:
+                     scatter_bounds: tuple[tuple[float, float], tuple[float, float]] | None = None,
+                     scores_range: tuple[float, float] | None = None) -> rrb.Blueprint:
     """Blueprint of a search on its `simulations` timeline: scores, estimate vs measured (and its error),
     neighbourhood predictions (and their ESS) | one tab per replayed accepted FSM (`accepted` lists
     (entity prefix, tab name), oldest first; `fsms` their FSMs) | current FSM and result; the decision
-    log along the bottom. `scatter_bounds` frames the estimate-vs-measured plot."""
+    log along the bottom. `scatter_bounds` frames the estimate-vs-measured plot, `scores_range` the y axis of the
+    score plot."""
     import rerun.blueprint as rrb
     from rerun.blueprint.encodings import TextLogColumn, TimelineColumn
 
@@ -161,7 +165,8 @@ def search_blueprint(accepted: Sequence[tuple[str, str]] = (), root: str = "sear
                                 visual_bounds=None if scatter_bounds is None else
                                 rrb.VisualBounds2D(x_range=scatter_bounds[0], y_range=scatter_bounds[1]))
     plots = rrb.Vertical(
-        _series(f"{root}/scores", "measured score vs simulations", corner="RightBottom"),  # scores rise: free
+        _series(f"{root}/scores", "measured score vs simulations", corner="RightBottom",  # scores rise: free
+                y_range=scores_range),
         rrb.Tabs(scatter, _series(f"{root}/estimate_error", "prediction error (predicted - measured gain)",
                                   legend=False)),
         rrb.Tabs(rrb.BarChartView(origin=f"{root}/neighbourhood/predictions",

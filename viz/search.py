@@ -126,6 +126,7 @@ class SearchRecorder:
         self.accepted: list[tuple[str, str]] = []  # (entity prefix, tab name) of the replayed runs
         self.accepted_fsms: list[str] = []  # their FSMs
         self.replays: list[Any] = []  # the replayed RunResults, oldest first
+        self.span: tuple[float, float] | None = None  # lowest and highest score drawn in the score plot
         self.failed = False
 
     # -- plumbing ---------------------------------------------------------------------------------
@@ -158,9 +159,22 @@ class SearchRecorder:
 
         self._time()
         if self.current_mean is not None:
-            self.rec.log(f"{self.root}/scores/current", rr.Scalars(self.current_mean))
+            self.rec.log(f"{self.root}/scores/current", rr.Scalars(self._drawn(self.current_mean)))
         if self.best_mean is not None:
-            self.rec.log(f"{self.root}/scores/best", rr.Scalars(self.best_mean))
+            self.rec.log(f"{self.root}/scores/best", rr.Scalars(self._drawn(self.best_mean)))
+
+    def _drawn(self, value: float) -> float:
+        """`value`, noted in the score plot's span (its y range leaves room above and below the curves)."""
+        lo, hi = self.span or (value, value)
+        self.span = (min(lo, value), max(hi, value))
+        return value
+
+    def _scores_range(self) -> tuple[float, float] | None:
+        if self.span is None:
+            return None
+        lo, hi = self.span
+        pad = 0.08 * (hi - lo) if hi > lo else max(abs(hi) * 0.1, 1.0)
+        return lo - pad, hi + pad
 
     def _set_current(self, fsm_text: str, mean: float, title: str, *, may_be_best: bool = True) -> None:
         """A new current FSM; it is the best only if the search would say so (a restart never is)."""
@@ -206,7 +220,8 @@ class SearchRecorder:
 
     def _blueprint(self) -> None:
         self.rec.send_blueprint(search_blueprint(self.accepted, self.root, fsms=self.accepted_fsms,
-                                                 mission=self.config.get("mission"), scatter_bounds=SCATTER_BOUNDS))
+                                                 mission=self.config.get("mission"), scatter_bounds=SCATTER_BOUNDS,
+                                                 scores_range=self._scores_range()))
 
     # -- events -----------------------------------------------------------------------------------
 
@@ -258,11 +273,11 @@ class SearchRecorder:
         if role == "initial":
             self._set_current(event["fsm"], mean, "initial")
         elif role == "candidate" and runs == total:  # a race's partial stages are in the log only
-            self.rec.log(f"{self.root}/scores/candidates", rr.Scalars(mean))
+            self.rec.log(f"{self.root}/scores/candidates", rr.Scalars(self._drawn(mean)))
             gain = self.gains.get(_canon(event["fsm"]))
             if gain is not None and self.current_mean is not None:
                 measured = mean - self.current_mean
-                self.rec.log(f"{self.root}/scores/predictions", rr.Scalars(self.current_mean + gain))
+                self.rec.log(f"{self.root}/scores/predictions", rr.Scalars(self._drawn(self.current_mean + gain)))
                 self.rec.log(f"{self.root}/estimate_error", rr.Scalars(gain - measured))
                 self.points.append((gain, measured, self.iteration, label))
                 self._scatter()
@@ -374,6 +389,7 @@ class SearchRecorder:
 
     def _on_end(self, event: dict[str, Any]) -> None:
         self.budget_used = event["budget_used"]
+        self._blueprint()  # the score plot's final y range
         self._log(f"search ended ({event['reason']}): best {event['best_mean']:.6g} on the search seeds, "
                   f"{_fmt(event['best_test_mean'])} on fresh test seeds; {event['iterations']} iterations, "
                   f"{event['accepted']} improvements, {event['budget_used']} runs "
