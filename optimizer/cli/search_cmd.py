@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import dataclasses
+import shutil
+import sys
 from collections.abc import Callable
 from concurrent.futures import Executor
 from pathlib import Path
@@ -260,11 +262,17 @@ def search_command(
                       f"{result.ranker_candidates} raced candidates (0: no better than a random order)",
                       highlight=False)
     if rrd is not None:
-        console.print(f"recording: rerun {rrd}", highlight=False)
+        console.print(f"recording: {_viewer()} {rrd}", highlight=False)
     console.print(f"in ARGoS: pfsm export argos -m {cfg.mission} -o {cfg.mission}.argos, then", highlight=False)
     console.print(f"  {argos}", highlight=False, soft_wrap=True)
     if result.reason == "time limit":
         console.print(f"continue with: pfsm search --resume {out_dir}", highlight=False)
+
+
+def _viewer() -> str:
+    """The rerun viewer to open a recording with: the one beside this Python (a virtual environment's) if there."""
+    beside = Path(sys.executable).parent / "rerun"
+    return str(beside) if beside.exists() and shutil.which("rerun") != str(beside) else "rerun"
 
 
 def _parse_compared(text: str) -> FSM:
