@@ -15,8 +15,8 @@ $(STAMP): pyproject.toml
 
 # The main job: design a foraging controller from scratch (no --initial: a race of random designs, then the local
 # search with D_WIS ranking each neighbourhood), score it on 30 fresh seeds beside two AutoMoDe-Chocolate elites
-# (947, and 1225, the best in ARGoS), and write runs/demo/search.rrd. DEMO_BUDGET keeps it near 3 minutes on
-# 2 cores; benchmarks/demo_settings.py measures these settings over 10 seeds.
+# (947, and 1225, the best in ARGoS), and write runs/demo/search.rrd. It takes about 5 minutes on 2 cores
+# (measured: 5:09 wall, recording included); benchmarks/demo_settings.py measures these settings over 10 seeds.
 DEMO_BUDGET := 1000
 ELITE = "$$(grep '^--fsm-config $(1) ' tests/data/chocolate_foraging_elites.txt)"
 
