@@ -114,6 +114,11 @@ class SearchConfig:
             raise PfsmError(f"ranker {self.estimator!r} takes no estimator options")
 
     @property
+    def default_out_dir(self) -> Path:
+        """Where a search runs when no directory is given: runs/search-MISSION-SEED."""
+        return Path("runs") / f"search-{self.mission}-{self.seed}"
+
+    @property
     def final_reserve(self) -> int:
         """Runs kept back for the finalists: each of them and the start on 2 x --runs seeds."""
         return (self.finalists + 1) * 2 * self.runs if self.finalists else 0

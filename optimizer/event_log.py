@@ -61,6 +61,17 @@ class EventLog:
         self._fh.close()
 
 
+def chain(*listeners: Callable[[dict[str, Any]], None] | None) -> Callable[[dict[str, Any]], None]:
+    """One event listener calling each given listener in turn (None entries are skipped)."""
+    active = [listener for listener in listeners if listener is not None]
+
+    def call(event: dict[str, Any]) -> None:
+        for listener in active:
+            listener(event)
+
+    return call
+
+
 def read_config(out_dir: str | Path) -> SearchConfig:
     """The configuration stored in a run directory's log (for `--resume`)."""
     out_dir = Path(out_dir)

@@ -40,7 +40,7 @@ from pathlib import Path
 import numpy as np
 
 from optimizer.config import RANKERS, SearchConfig, fresh_seeds
-from optimizer.event_log import LOG_VERSION, EventLog, read_config
+from optimizer.event_log import LOG_VERSION, EventLog, chain, read_config
 from optimizer.evidence import CLOSED, FLAT, INVISIBLE, VISIBLE, judge, predict_visible
 from optimizer.executors import make_executor
 from optimizer.measurer import Measurer
@@ -558,7 +558,7 @@ def search(config: SearchConfig, out_dir: str | Path | None = None, *, workers: 
     so far are scored on the test seeds, and `search` on the same directory continues. The default
     directory is runs/search-MISSION-SEED.
     """
-    out = Path(out_dir) if out_dir is not None else Path("runs") / f"search-{config.mission}-{config.seed}"
+    out = Path(out_dir) if out_dir is not None else config.default_out_dir
     if executor is not None:
         return _with_recording(config, out, executor, on_event, rrd, time_limit)
     with make_executor(workers, scheduler) as own:
@@ -576,15 +576,8 @@ def _with_recording(config: SearchConfig, out: Path, executor: Executor | None,
 
     rec = open_recording(Path(rrd), name=f"pfsm search {config.mission} seed {config.seed}",
                          application_id="pfsm_search")
-    recorder = SearchRecorder(rec, strict=False)
-
-    def both(event: dict) -> None:
-        recorder(event)
-        if on_event is not None:
-            on_event(event)
-
     try:
-        result = _run(config, out, executor, both, time_limit)
+        result = _run(config, out, executor, chain(SearchRecorder(rec, strict=False), on_event), time_limit)
     finally:
         close_recording(rec)
     return dataclasses.replace(result, recording=str(rrd))

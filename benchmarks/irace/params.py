@@ -13,6 +13,7 @@ written with the same `--p<i>x<j>` switch) and eta (`W<i>x<j>`).
 from __future__ import annotations
 
 import random
+from collections.abc import Callable
 from dataclasses import dataclass
 
 from sim.fsm import (
@@ -110,21 +111,30 @@ def parameters_text(max_states: int = IRACE_MAX_STATES) -> str:
     return "\n".join(header + [p.line() for p in chocolate_params(max_states)]) + "\n"
 
 
-def sample_uniform(rng: random.Random, max_states: int = IRACE_MAX_STATES) -> dict[str, int | float | None]:
-    """One configuration drawn uniformly as irace's first iteration does (reals to 2 digits); None = disabled."""
+def draw_config(draw: Callable[[Param, int | float], int | float],
+                max_states: int = IRACE_MAX_STATES) -> dict[str, int | float | None]:
+    """One configuration, each enabled parameter in file order given by `draw(param, upper bound)` (the bound of a
+    dependent domain resolved); None = disabled, as irace leaves a parameter whose condition fails."""
     config: dict[str, int | float | None] = {}
     for p in chocolate_params(max_states):
         if p.cond is not None and not p.cond.holds(config):
             config[p.name] = None
             continue
         hi = config["NumStates"] - p.upper_minus if p.upper_minus is not None else p.domain[-1]  # type: ignore[operator]
-        if p.kind == "c":
-            config[p.name] = rng.choice(p.domain)
-        elif p.kind == "i":
-            config[p.name] = rng.randint(int(p.domain[0]), int(hi))
-        else:
-            config[p.name] = round(rng.uniform(p.domain[0], hi), 2)
+        config[p.name] = draw(p, hi)
     return config
+
+
+def sample_uniform(rng: random.Random, max_states: int = IRACE_MAX_STATES) -> dict[str, int | float | None]:
+    """One configuration drawn uniformly as irace's first iteration does (reals to 2 digits); None = disabled."""
+    def draw(p: Param, hi: int | float) -> int | float:
+        if p.kind == "c":
+            return rng.choice(p.domain)
+        if p.kind == "i":
+            return rng.randint(int(p.domain[0]), int(hi))
+        return round(rng.uniform(p.domain[0], hi), 2)
+
+    return draw_config(draw, max_states)
 
 
 def command_line(config: dict[str, int | float | None], max_states: int = IRACE_MAX_STATES) -> str:

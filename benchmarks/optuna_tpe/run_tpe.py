@@ -32,7 +32,7 @@ from typing import Any
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
-from benchmarks.irace.params import chocolate_params, command_line  # noqa: E402
+from benchmarks.irace.params import Param, command_line, draw_config  # noqa: E402
 from benchmarks.irace.worker import Cache  # noqa: E402
 from sim import SimJob, emit_fsm, parse_fsm  # noqa: E402
 from sim.fsm import IRACE_MAX_STATES  # noqa: E402
@@ -44,20 +44,16 @@ SEED_MASTER = 1_000_003  # the trials' common seeds: derive_seeds(SEED_MASTER + 
 
 def suggest_fsm(trial: Any, max_states: int = IRACE_MAX_STATES) -> str:
     """One FSM of the grammar, asked of an Optuna trial parameter by parameter (define-by-run)."""
-    config: dict[str, int | float | None] = {}
-    for p in chocolate_params(max_states):
-        if p.cond is not None and not p.cond.holds(config):
-            config[p.name] = None
-            continue
+    def draw(p: Param, hi: int | float) -> int | float:
         if p.kind == "c":
-            config[p.name] = int(trial.suggest_categorical(p.name, list(p.domain)))
-        elif p.upper_minus is not None:  # a target: 0 .. NumStates - 2, one name per number of states
-            n = int(config["NumStates"])  # type: ignore[arg-type]
-            config[p.name] = trial.suggest_int(f"{p.name}|{n}", int(p.domain[0]), n - p.upper_minus)
-        elif p.kind == "i":
-            config[p.name] = trial.suggest_int(p.name, int(p.domain[0]), int(p.domain[1]))
-        else:
-            config[p.name] = round(trial.suggest_float(p.name, float(p.domain[0]), float(p.domain[1]), step=0.01), 2)
+            return int(trial.suggest_categorical(p.name, list(p.domain)))
+        if p.upper_minus is not None:  # a target: 0 .. NumStates - 2, one name per number of states
+            return trial.suggest_int(f"{p.name}|{int(hi) + p.upper_minus}", int(p.domain[0]), int(hi))
+        if p.kind == "i":
+            return trial.suggest_int(p.name, int(p.domain[0]), int(hi))
+        return round(trial.suggest_float(p.name, float(p.domain[0]), float(hi), step=0.01), 2)
+
+    config = draw_config(draw, max_states)
     return emit_fsm(parse_fsm(command_line(config, max_states), strict=True), with_id=False)
 
 

@@ -7,9 +7,9 @@ from __future__ import annotations
 
 import contextlib
 import os
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated, Any
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 
@@ -17,7 +17,7 @@ from sim.errors import PfsmError
 from viz.sinks import wants_recording
 
 __all__ = ["SIMULATE_APPLICATION_ID", "SEARCH_APPLICATION_ID", "RrdOption", "SpawnOption", "ConnectOption",
-           "check_sink_options", "cli_recording", "chain", "wants_recording"]
+           "check_sink_options", "cli_recording", "wants_recording"]
 
 if TYPE_CHECKING:
     import rerun as rr
@@ -72,14 +72,3 @@ def cli_recording(rrd: Path | None, spawn: bool, connect: str | None, name: str,
         yield rec
     finally:
         close_recording(rec)
-
-
-def chain(*listeners: Callable[[dict[str, Any]], None] | None) -> Callable[[dict[str, Any]], None]:
-    """One event listener calling each given listener in turn (None entries are skipped)."""
-    active = [listener for listener in listeners if listener is not None]
-
-    def call(event: dict[str, Any]) -> None:
-        for listener in active:
-            listener(event)
-
-    return call

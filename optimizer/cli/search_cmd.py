@@ -32,9 +32,9 @@ from optimizer.cli._common import (
     parse_key_value,
     print_json,
 )
-from optimizer.cli._viz import SEARCH_APPLICATION_ID, ConnectOption, SpawnOption, chain, cli_recording
+from optimizer.cli._viz import SEARCH_APPLICATION_ID, ConnectOption, SpawnOption, cli_recording
 from optimizer.config import SearchConfig, fresh_seeds
-from optimizer.event_log import read_config
+from optimizer.event_log import chain, read_config
 from optimizer.executors import default_workers
 from optimizer.loop import search
 from optimizer.mutations import MIXES
@@ -208,7 +208,7 @@ def search_command(
             cfg = SearchConfig.from_toml(config, **given)
         else:
             cfg = SearchConfig.from_dict(options)
-        out_dir = out or Path("runs") / f"search-{cfg.mission}-{cfg.seed}"
+        out_dir = out or cfg.default_out_dir
     if time_limit is not None and time_limit <= 0:
         raise PfsmError(f"--time-limit must be positive, got {time_limit}")
     baselines = [_parse_compared(text) for text in compare or []]  # a bad FSM fails now, not after the search
